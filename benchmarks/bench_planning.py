@@ -1,0 +1,289 @@
+"""Planning benchmark: the fast and the baseline transcription on a fixed problem set.
+
+Every (case, method, repeat) runs in its own subprocess, so that peak memory (``VmHWM``,
+C allocations included) and caches are per run. Reported: medians over ``--repeat`` runs of
+build / init / solve / total wall time, IPOPT iterations, peak memory, cost, whether the
+independent checker accepts the plan, and the cost gap to the baseline of the same run.
+
+Usage::
+
+    python benchmarks/bench_planning.py --cases single,m8 --methods fast,baseline \\
+        --repeat 3 --out bench-out
+
+``main(argv) -> list[dict]`` is what ``fieldplan bench`` calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+PITCH = 0.025
+
+#: name -> (balls M, grid side, horizon T s, knots N)
+CASES: dict[str, tuple[int, int, float, int]] = {
+    "single": (1, 8, 1.0, 101),
+    "m2": (2, 8, 2.0, 201),
+    "m4": (4, 8, 2.0, 201),
+    "m8": (8, 8, 2.0, 201),
+    "m8-n51": (8, 8, 2.0, 51),
+    "m8-n101": (8, 8, 2.0, 101),
+    "m8-n401": (8, 8, 2.0, 401),
+    "m16": (16, 12, 4.0, 401),
+    "m32": (32, 16, 6.0, 601),
+}
+METHODS = ("fast", "baseline")
+
+
+def border_swap(m: int, grid: int) -> tuple[list[list[float]], list[list[float]]]:
+    """``m`` balls on the border of the coil square, each moving to the opposite side.
+
+    ``m / 4`` balls per side (``m = 1, 2``: bottom (and top) only), at the same offsets on
+    every side, as in ``examples/rearrange8.toml``: the bottom and top balls swap
+    head-on, so do the left and right ones.
+    """
+    side = (grid - 1) * PITCH
+    if m == 1:
+        return [[0.0, side / 2]], [[side, side / 2]]
+    per = max(m // 4, 1)
+    if per == 1:
+        offs = [side / 2]
+    else:
+        offs = [PITCH + (side - 2 * PITCH) * i / (per - 1) for i in range(per)]
+    starts: list[list[float]] = []
+    goals: list[list[float]] = []
+    sides = ["bottom", "top"] if m == 2 else ["bottom", "right", "top", "left"]
+    for s in sides:
+        for i, o in enumerate(offs):
+            oo = offs[-1 - i] if s in ("top", "left") else o
+            if s == "bottom":
+                starts.append([oo, 0.0])
+                goals.append([oo, side])
+            elif s == "top":
+                starts.append([oo, side])
+                goals.append([oo, 0.0])
+            elif s == "right":
+                starts.append([side, oo])
+                goals.append([0.0, oo])
+            else:
+                starts.append([0.0, oo])
+                goals.append([side, oo])
+    return starts[:m], goals[:m]
+
+
+def case_document(name: str) -> dict[str, Any]:
+    """The scenario document of a benchmark case (deterministic)."""
+    m, grid, horizon, n = CASES[name]
+    starts, goals = border_swap(m, grid)
+    return {
+        "name": name,
+        "platform": {
+            "preset": "magman",
+            "grid": [grid, grid],
+            "workspace": [[-PITCH / 2] * 2, [(grid - 0.5) * PITCH] * 2],
+        },
+        "objects": [{"start": s, "goal": g} for s, g in zip(starts, goals, strict=True)],
+        "plan": {"horizon": horizon, "sample_time": horizon / (n - 1), "init": "linear"},
+    }
+
+
+def _peak_memory() -> float:
+    """Peak resident memory of this process, MiB (``VmHWM``)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_one(name: str, method: str, init: str) -> dict[str, Any]:
+    """Build, initialize and solve one case with one method (in this process)."""
+    from fieldplan.model import build_model
+    from fieldplan.scenario import scenario_from_dict
+    from fieldplan.solve import make_guess, solve_transcription
+    from fieldplan.transcription import build_transcription
+    from fieldplan.verify import verify_plan
+
+    s = scenario_from_dict(case_document(name), source=name).with_plan(init=init, method=method)
+    t0 = time.perf_counter()
+    model = build_model(s)
+    tr = build_transcription(s, model, method)
+    guess = make_guess(s, model)
+    if method == "fast":
+        from fieldplan.fast_solve import plan_fast
+
+        plan = plan_fast(tr, guess)
+    else:
+        plan = solve_transcription(tr, guess)
+    total = time.perf_counter() - t0
+    st = plan.solver
+    return {
+        "case": name,
+        "method": method,
+        "M": s.n_objects,
+        "N": s.plan.n_knots,
+        "A": model.actuators.count,
+        "build_s": st.build_time,
+        "init_s": st.init_time,
+        "solve_s": st.solve_time,
+        "total_s": total,
+        "iterations": st.iterations,
+        "cost": plan.cost,
+        "status": st.return_status,
+        "verified": bool(verify_plan(s, plan).ok),
+        "peak_mib": _peak_memory(),
+    }
+
+
+def _run_subprocess(name: str, method: str, init: str, timeout: float) -> dict[str, Any]:
+    cmd = [sys.executable, __file__, "--worker", json.dumps([name, method, init])]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        return {"case": name, "method": method, "status": f"timeout > {timeout:g} s"}
+    for line in reversed(out.stdout.splitlines()):
+        if line.startswith("{"):
+            return json.loads(line)
+    err = (out.stderr.strip().splitlines() or ["no output"])[-1]
+    return {"case": name, "method": method, "status": f"error: {err[:120]}"}
+
+
+def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r for r in runs if "total_s" in r]
+    if not ok:
+        return dict(runs[0], repeats=0)
+    row = dict(ok[0])
+    for key in ("build_s", "init_s", "solve_s", "total_s", "iterations", "cost", "peak_mib"):
+        row[key] = statistics.median(r[key] for r in ok)
+    row["verified"] = all(r["verified"] for r in ok)
+    row["repeats"] = len(ok)
+    return row
+
+
+COLUMNS = [
+    "case", "method", "M", "N", "A", "repeats", "build_s", "init_s", "solve_s", "total_s",
+    "iterations", "peak_mib", "cost", "cost_gap", "speedup", "verified", "status",
+]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "" if v is None else str(v)
+
+
+def write_outputs(rows: list[dict[str, Any]], out: Path, command: str) -> None:
+    """``results.md``, ``results.csv`` and ``time.png`` (log-log time vs M and vs N)."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    lines = [
+        "# Planning benchmark",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Medians over the repeats; times in s, memory in MiB (VmHWM of the run's process);",
+        "`cost_gap` = cost / baseline cost - 1 and `speedup` = baseline total / total, both",
+        "against the baseline of the same run; `skipped` rows were not run.",
+        "",
+        "| " + " | ".join(COLUMNS) + " |",
+        "|" + "---|" * len(COLUMNS),
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    try:
+        from matplotlib.figure import Figure
+    except ImportError:
+        return
+    fig = Figure(figsize=(10, 4))
+    ax_m, ax_n = fig.subplots(1, 2)
+    for method in METHODS:
+        done = [r for r in rows if r["method"] == method and "total_s" in r]
+        by_m = sorted((r["M"], r["total_s"]) for r in done if not r["case"].startswith("m8-")
+                      and not (r["M"] == 8 and r["N"] != 201))
+        by_n = sorted((r["N"], r["total_s"]) for r in done if r["M"] == 8)
+        if by_m:
+            ax_m.loglog(*zip(*by_m, strict=True), "o-", label=method)
+        if by_n:
+            ax_n.loglog(*zip(*by_n, strict=True), "o-", label=method)
+    ax_m.set_xlabel("balls M")
+    ax_n.set_xlabel("knots N (8 balls)")
+    for ax in (ax_m, ax_n):
+        ax.set_ylabel("total wall time, s")
+        ax.grid(True, which="both", alpha=0.3)
+        if ax.get_lines():
+            ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "time.png", dpi=120)
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    """Run the benchmark; returns one row (dict) per case and method."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--init", default="linear", choices=("linear", "rrt"))
+    ap.add_argument("--out", type=Path, default=None, help="directory for md/csv/png")
+    ap.add_argument("--skip-baseline-above", type=int, default=None, metavar="M",
+                    help="do not run the baseline for more than M balls")
+    ap.add_argument("--timeout", type=float, default=3600.0, help="per run, s")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        name, method, init = json.loads(args.worker)
+        print(json.dumps(run_one(name, method, init)), flush=True)
+        return []
+    cases = [c for c in args.cases.split(",") if c]
+    methods = [m for m in args.methods.split(",") if m]
+    for c in cases:
+        if c not in CASES:
+            ap.error(f"unknown case {c!r} (known: {', '.join(CASES)})")
+    for m in methods:
+        if m not in METHODS:
+            ap.error(f"unknown method {m!r} (known: {', '.join(METHODS)})")
+    rows: list[dict[str, Any]] = []
+    for c in cases:
+        base_total = base_cost = None
+        for method in sorted(methods, key=lambda m: m != "baseline"):
+            mm = CASES[c][0]
+            if method == "baseline" and args.skip_baseline_above is not None \
+                    and mm > args.skip_baseline_above:
+                rows.append({"case": c, "method": method, "M": mm, "N": CASES[c][3],
+                             "status": f"skipped (M > {args.skip_baseline_above})"})
+                continue
+            runs = [_run_subprocess(c, method, args.init, args.timeout)
+                    for _ in range(args.repeat)]
+            row = _median_row(runs)
+            if method == "baseline" and "total_s" in row:
+                base_total, base_cost = row["total_s"], row["cost"]
+            if "total_s" in row and base_total is not None:
+                row["speedup"] = base_total / row["total_s"]
+                row["cost_gap"] = row["cost"] / base_cost - 1.0
+            rows.append(row)
+            print(" ".join(f"{k}={_fmt(row.get(k))}" for k in COLUMNS if k in row),
+                  file=sys.stderr, flush=True)
+    if args.out is not None:
+        write_outputs(rows, args.out, "python benchmarks/bench_planning.py "
+                      + " ".join(argv if argv is not None else sys.argv[1:]))
+    return rows
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    main()

@@ -1,0 +1,5 @@
+"""``python -m fieldplan``: the command line."""
+
+from .cli import run
+
+run()

@@ -1,0 +1,72 @@
+"""The ``fieldplan`` command line.
+
+Exit codes: 0 success (plan solved, check passed), 1 not solved or check failed (the best
+iterate is still written), 2 bad input (one line on stderr naming the file, key and problem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+from ..errors import InputError
+
+EXIT_OK, EXIT_NOT_SOLVED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors in one line with exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered."""
+    from . import bench, plan_cmds
+
+    parser = _Parser(
+        prog="fieldplan",
+        description="Plan and execute collision-free motions of many objects moved at the "
+        "same time by one actuator-shaped field (Magman: steel balls on a coil grid).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    plan_cmds.register(sub)
+    import importlib
+
+    for name in ("track", "robust"):  # TODO(finalize): plain imports once both exist
+        try:
+            importlib.import_module(f"{__name__}.{name}").register(sub)
+        except ModuleNotFoundError:
+            pass
+    bench.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns (and, as a script, exits with) the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = int(args.func(args))
+    except InputError as exc:
+        print(f"fieldplan: error: {exc}", file=sys.stderr)
+        code = EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("fieldplan: interrupted", file=sys.stderr)
+        code = 130
+    return code
+
+
+def run() -> None:
+    """Console entry point: exits without the interpreter's teardown once OMPL was loaded,
+    so that its bindings' harmless 'leaked instances' messages never reach the terminal."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "ompl" in sys.modules:
+        os._exit(code)
+    sys.exit(code)

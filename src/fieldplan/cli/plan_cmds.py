@@ -1,0 +1,308 @@
+"""``fieldplan plan | check | show | verify``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..plan import Plan, load_plan
+from ..scenario import INITS, METHODS, Scenario, load_scenario, scenario_from_dict
+
+EXIT_OK, EXIT_NOT_SOLVED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def register(sub: Any) -> None:
+    """Add the planning subcommands to ``sub``."""
+    p = sub.add_parser(
+        "plan",
+        help="plan a scenario and write the plan file",
+        description="Plan every object's motion for a scenario (paper eq. 14), "
+        "check the result independently and write it.",
+    )
+    p.add_argument("scenario", help="scenario file (TOML)")
+    p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
+    p.add_argument("--init", choices=INITS, help="initialization (default: the scenario's)")
+    p.add_argument("--method", choices=METHODS, help="NLP formulation (default: fast)")
+    p.add_argument("--seed", type=int, help="seed of the RRT initializer")
+    p.add_argument("--max-iter", type=int, help="solver iteration limit")
+    p.add_argument("--time-limit", type=float, help="solver wall-time limit, s")
+    p.add_argument("--plot", metavar="FILE.png", help="also draw the plan")
+    p.add_argument(
+        "--csv",
+        metavar="FILE.csv",
+        help="reference trajectories at the sample time (default: beside the plan)",
+    )
+    p.add_argument("--no-csv", action="store_true", help="write no CSV export")
+    p.add_argument(
+        "--warm",
+        metavar="OLD_PLAN.json",
+        help="start from an earlier plan (re-timed and bent to the new starts/goals)",
+    )
+    p.add_argument(
+        "--no-retry", action="store_true", help="do not retry a failed solve with other strategies"
+    )
+    p.add_argument("-q", "--quiet", action="store_true", help="no solver progress")
+    p.set_defaults(func=cmd_plan)
+
+    c = sub.add_parser("check", help="validate a scenario file only")
+    c.add_argument("scenario")
+    c.set_defaults(func=cmd_check)
+
+    s = sub.add_parser("show", help="summarize a plan file")
+    s.add_argument("plan")
+    s.set_defaults(func=cmd_show)
+
+    v = sub.add_parser("verify", help="re-check a plan independently of the solver")
+    v.add_argument("scenario")
+    v.add_argument("plan")
+    v.set_defaults(func=cmd_verify)
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+class _StopFlag:
+    """First Ctrl-C (or SIGTERM) asks the solver to stop and keep its best iterate;
+    a second one exits at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not in the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            _err("fieldplan: stopped")
+            raise SystemExit(130)
+        self.requested = True
+        _err(
+            "fieldplan: stopping after this iteration, keeping the best iterate "
+            "(press Ctrl-C again to quit at once)"
+        )
+
+    def __call__(self) -> bool:
+        return self.requested
+
+
+def _check_output_path(path: str, key: str) -> None:
+    """Make the output's folder if needed; refuse a path that cannot be written."""
+    parent = Path(path).resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(path, key, f"cannot create folder {parent} ({exc.strerror})") from None
+    if Path(path).is_dir():
+        raise InputError(path, key, "is a folder, not a file")
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """Plan a scenario."""
+    from ..diagnose import diagnose, precheck
+    from ..model import build_model
+    from ..recovery import plan_with_recovery
+    from ..solve import ProgressPrinter, make_guess
+    from ..verify import verify_plan
+
+    scenario = load_scenario(args.scenario)
+    changes: dict[str, Any] = {}
+    for key in ("init", "method", "seed", "max_iter", "time_limit"):
+        val = getattr(args, key)
+        if val is not None:
+            changes[key] = val
+    if changes:
+        try:
+            scenario = scenario.with_plan(**changes)
+        except InputError as exc:
+            raise InputError("command line", exc.key, exc.problem) from None
+    _check_output_path(args.output, "-o")
+    if args.plot:
+        _check_output_path(args.plot, "--plot")
+    warm_plan = load_plan(args.warm) if args.warm else None
+    p = scenario.plan
+    model = build_model(scenario)
+    _err(
+        f"planning {scenario.name}: {scenario.n_objects} objects, {model.actuators.count} "
+        f"actuators, N = {p.n_knots} knots, method {p.method}, "
+        f"init {'warm start from ' + args.warm if args.warm else p.init}"
+    )
+    for line in precheck(scenario):
+        _err(f"warning: {line}")
+    t0 = time.perf_counter()
+    guess = None
+    if warm_plan is not None:
+        from ..initializers.warm import guess_from_plan
+
+        guess = guess_from_plan(scenario, warm_plan, model.actuators.count)
+    else:
+        try:
+            guess = make_guess(scenario, model)
+        except RuntimeError as exc:
+            _err(f"the {p.init} initializer failed: {exc}")
+            if p.init == "linear" or args.no_retry:
+                return EXIT_NOT_SOLVED
+            _err("falling back to the linear initialization")
+            scenario = scenario.with_plan(init="linear")
+            guess = make_guess(scenario, model)
+    _err(f"initial guess ({guess.init}) in {guess.time:.2f} s")
+    progress = None if args.quiet else ProgressPrinter()
+    with _StopFlag() as stop:
+        plan = plan_with_recovery(
+            scenario,
+            retry=not args.no_retry,
+            guess=guess,
+            progress=progress,
+            should_stop=stop,
+            log=_err,
+        )
+    wall = time.perf_counter() - t0
+    plan.save(args.output)
+    csv_path = None
+    if not args.no_csv:
+        csv_path = args.csv or str(Path(args.output).with_suffix(".csv"))
+        plan.save_csv(csv_path)
+    verdict = verify_plan(scenario, plan)
+    _print_summary(plan, wall)
+    winner = plan.solver.extra.get("recovered_by")
+    if winner and len(plan.solver.extra.get("attempts", [])) > 1:
+        print(
+            f"recovery    solved by the '{winner}' strategy after "
+            f"{len(plan.solver.extra['attempts']) - 1} failed attempt(s)"
+        )
+    print(f"independent check: {'passed' if verdict.ok else 'FAILED'}")
+    if not verdict.ok:
+        for c in verdict.checks:
+            if not c.ok:
+                print(f"  {c.name}: {c.value:.3g} (tolerance {c.tolerance:.3g}) {c.detail}")
+    print(f"wrote {args.output}" + (f" and {csv_path}" if csv_path else ""))
+    if args.plot:
+        from ..plots import plot_plan
+
+        plot_plan(plan, args.plot)
+        print(f"wrote {args.plot}")
+    if not plan.status.ok:
+        _err(
+            f"not solved: {plan.status.describe()} ({plan.solver.return_status}); "
+            f"the best iterate was written to {args.output}, marked '{plan.status.value}'"
+        )
+        for line in diagnose(scenario, plan):
+            _err(f"  - {line}")
+        return EXIT_NOT_SOLVED
+    return EXIT_OK if verdict.ok else EXIT_NOT_SOLVED
+
+
+def _print_summary(plan: Plan, wall: float | None = None) -> None:
+    s = plan.solver
+    print(f"status      {plan.status.value}  ({s.return_status})")
+    print(f"cost        {plan.cost:.6g}   (sum of squared commands)")
+    print(f"horizon     {plan.horizon:g} s, {len(plan.times)} knots, h = {plan.sample_time:g} s")
+    print(
+        f"solver      {s.name}, {s.iterations} iterations, constraint violation "
+        f"{s.constraint_violation:.2g}"
+    )
+    line = (
+        f"times       build {s.build_time:.2f} s, init {s.init_time:.2f} s, "
+        f"solve {s.solve_time:.2f} s"
+    )
+    if wall is not None:
+        line += f", wall {wall:.2f} s"
+    print(line)
+    if plan.n_objects > 1:
+        print(f"clearance   {plan.min_clearance() * 1e3:.3f} mm (closest surfaces at the knots)")
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Validate a scenario."""
+    s = load_scenario(args.scenario)
+    _print_scenario(s)
+    print(f"{args.scenario}: ok")
+    return EXIT_OK
+
+
+def _print_scenario(s: Scenario) -> None:
+    p = s.plan
+    a = s.platform.grid[0] * s.platform.grid[1]
+    horizon = "free" if p.horizon is None else f"{p.horizon:g} s"
+    print(
+        f"scenario    {s.name}: {s.n_objects} objects, {s.platform.grid[0]} x "
+        f"{s.platform.grid[1]} actuators ({a}), D = {s.dim}"
+    )
+    print(
+        f"plan        horizon {horizon}, N = {p.n_knots}, {p.integrator}, hold {p.hold}, "
+        f"margin {p.safety_margin * 1e3:g} mm, init {p.init}, method {p.method}"
+    )
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """Summarize a plan."""
+    plan = load_plan(args.plan)
+    sc = plan.scenario
+    print(f"plan        {args.plan}: scenario {sc.get('name', '?')}")
+    _print_summary(plan)
+    pos = plan.positions()
+    r = plan.radii()
+    objs = sc.get("objects", [])
+    print()
+    print(
+        f"{'obj':>3} {'radius mm':>9} {'start':>17} {'goal':>17} {'goal err mm':>11} "
+        f"{'path mm':>8} {'peak |F| mN':>11} {'clear mm':>8}"
+    )
+    for j in range(plan.n_objects):
+        o = objs[j] if j < len(objs) else {}
+        start = o.get("start", pos[0, j].tolist())
+        goal = o.get("goal", pos[-1, j].tolist())
+        err = float(np.linalg.norm(pos[-1, j] - np.asarray(goal))) * 1e3
+        length = float(np.sum(np.linalg.norm(np.diff(pos[:, j], axis=0), axis=1))) * 1e3
+        peak = float(np.max(np.linalg.norm(plan.forces[:, j], axis=1))) * 1e3
+        clear = math.inf
+        for k in range(plan.n_objects):
+            if k != j:
+                d = np.linalg.norm(pos[:, j] - pos[:, k], axis=1) - r[j] - r[k]
+                clear = min(clear, float(d.min()))
+        fmt = ", ".join(f"{v * 1e3:.1f}" for v in start)
+        fmg = ", ".join(f"{v * 1e3:.1f}" for v in goal)
+        cl = f"{clear * 1e3:8.2f}" if math.isfinite(clear) else f"{'-':>8}"
+        print(
+            f"{j:3d} {r[j] * 1e3:9.2f} {'(' + fmt + ')':>17} {'(' + fmg + ')':>17} "
+            f"{err:11.3g} {length:8.1f} {peak:11.3g} {cl}"
+        )
+    return EXIT_OK
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    """Independent check of a plan."""
+    from ..verify import verify_plan
+
+    scenario = load_scenario(args.scenario)
+    plan = load_plan(args.plan)
+    try:
+        planned_for = scenario_from_dict(plan.scenario, source=args.plan)
+    except InputError:
+        planned_for = None
+    if planned_for is not None and planned_for.objects != scenario.objects:
+        print(f"note: {args.plan} was planned for different objects than {args.scenario}")
+    verdict = verify_plan(scenario, plan)
+    print(verdict.table())
+    if not plan.status.ok:
+        print(f"note: the plan's status is '{plan.status.value}' (not solved)")
+    print(f"verdict: {'passed' if verdict.ok else 'FAILED'}")
+    return EXIT_OK if verdict.ok and plan.status.ok else EXIT_NOT_SOLVED

@@ -1,0 +1,325 @@
+"""``fieldplan track``: execute a plan in closed loop on the simulated platform.
+
+Exit codes: 0 ok; 1 a ball-ball contact happened or a run failed; 2 bad input (raised as
+:class:`~fieldplan.errors.InputError` and printed in one line by the main command line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..tracking.settings import (
+    CLI_DELAY,
+    CLI_MISMATCH,
+    CLI_NOISE,
+    MISMATCH_HELP,
+    AllocationSettings,
+    ControllerSettings,
+    Mismatch,
+    PlantSettings,
+    TrackSettings,
+)
+
+EXIT_OK, EXIT_CONTACT_OR_FAILED = 0, 1
+
+_DESCRIPTION = """\
+Execute PLAN.json in closed loop (paper III.B) on a simulated Magman platform: velocity
+filter H(z) = (z-1)/(T z + Ts - T), LQR feedback around the planned forces, coil commands
+from a bounded least-squares allocation (DAQP) at every 10 ms step, balls integrated at 1 ms.
+"""
+
+_EPILOG = (
+    f"""\
+default plant (the model mismatch is on unless --no-mismatch or --ideal):
+  --mismatch {CLI_MISMATCH.describe()}
+      c=+10 % and b=+5 % relative field-constant errors (b +5 % alone weakens a coil's
+      peak force by ~22 %), c_spread=5 % per-ball spread drawn per run, damping 0.031 N s/m
+      (the reference simulation's 0.25 N s/m for a 20 mm ball scaled by volume to 10 mm),
+      rolling resistance C_rr=0.002
+  --noise {CLI_NOISE:g} m (camera, per axis)   --delay {CLI_DELAY} sample(s)
+
+mismatch names (--mismatch sets only the names it gives; the others keep the default
+above, or zero after --no-mismatch):
+"""
+    + "".join(f"  {k:9s} {v}\n" for k, v in MISMATCH_HELP.items())
+    + """
+exit codes: 0 ok, 1 a contact happened or a run failed, 2 bad input
+"""
+)
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``track`` subcommand to the main parser's subparsers."""
+    p = subparsers.add_parser(
+        "track",
+        help="execute a plan in closed loop on the simulated platform",
+        description=_DESCRIPTION,
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("plan", metavar="PLAN.json", help="plan file written by 'fieldplan plan'")
+    p.add_argument("-o", "--output", metavar="RUN.json", required=True, help="run file to write")
+    p.add_argument(
+        "--mismatch",
+        metavar="NAME=VALUE,...",
+        action="append",
+        default=[],
+        help="model mismatch of the simulated plant, e.g. c=0.1,b=0.05,damping=0.02 "
+        "(repeatable; names listed below)",
+    )
+    p.add_argument(
+        "--no-mismatch", action="store_true", help="plant field and dynamics equal the model"
+    )
+    p.add_argument(
+        "--ideal", action="store_true", help="no mismatch, no noise, no delay (overrides those)"
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        metavar="SIGMA",
+        default=None,
+        help=f"camera noise standard deviation, m (default {CLI_NOISE:g})",
+    )
+    p.add_argument(
+        "--delay",
+        type=int,
+        metavar="N",
+        default=None,
+        help=f"measurement delay, whole samples (default {CLI_DELAY})",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the first run (default 0)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        metavar="K",
+        help="K runs with seeds S..S+K-1 over the machine's cores; the run file holds the "
+        "first run and the envelope of all",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="W",
+        help="processes for --runs (default and maximum: the number of cores)",
+    )
+    p.add_argument("--plot", metavar="FILE.png", help="planned vs executed paths and errors")
+    p.add_argument("--animate", metavar="FILE.gif|.mp4", help="animation of the run")
+    g = p.add_argument_group("controller and allocation")
+    g.add_argument(
+        "--mode",
+        choices=("feedback", "feedforward", "open_loop"),
+        default="feedback",
+        help="feedback (eq. 29, default), feedforward (K = 0) or open_loop (plan's commands)",
+    )
+    g.add_argument(
+        "--lqr",
+        choices=("force", "acceleration"),
+        default="force",
+        help="input of the LQR design model: force in N on the effective mass (default) or "
+        "acceleration (per unit mass)",
+    )
+    g.add_argument(
+        "--filter-time",
+        type=float,
+        default=ControllerSettings.filter_time,
+        metavar="T",
+        help=f"velocity filter time constant, s (default {ControllerSettings.filter_time:g})",
+    )
+    g.add_argument(
+        "--delay-compensation",
+        type=int,
+        default=None,
+        metavar="N",
+        help="samples of delay the controller predicts over (default: the --delay value)",
+    )
+    g.add_argument(
+        "--allocator",
+        choices=("daqp", "bvls"),
+        default="daqp",
+        help="allocation QP solver (default daqp)",
+    )
+    p.set_defaults(func=run_track)
+
+
+def settings_from_args(args: argparse.Namespace) -> TrackSettings:
+    """The :class:`TrackSettings` the options describe (``InputError`` for bad values)."""
+    mismatch = Mismatch() if (args.no_mismatch or args.ideal) else CLI_MISMATCH
+    for spec in args.mismatch:
+        try:
+            mismatch = Mismatch.parse(spec, base=mismatch)
+        except ValueError as exc:
+            raise InputError("--mismatch", None, str(exc)) from None
+    noise = CLI_NOISE if args.noise is None else args.noise
+    delay = CLI_DELAY if args.delay is None else args.delay
+    if args.ideal:
+        if args.mismatch or args.noise or args.delay:
+            raise InputError("--ideal", None, "cannot be combined with --mismatch/--noise/--delay")
+        mismatch, noise, delay = Mismatch(), 0.0, 0
+    if not (math.isfinite(noise) and noise >= 0):
+        raise InputError("--noise", None, f"must be a non-negative number of metres, got {noise}")
+    if noise > 0.01:
+        raise InputError("--noise", None, f"{noise:g} m is more than 10 mm: give it in metres")
+    if delay < 0:
+        raise InputError("--delay", None, f"must be a whole number of samples >= 0, got {delay}")
+    comp = delay if args.delay_compensation is None else args.delay_compensation
+    if comp < 0:
+        raise InputError("--delay-compensation", None, f"must be >= 0, got {comp}")
+    try:
+        return TrackSettings(
+            plant=PlantSettings(mismatch=mismatch, noise=noise, delay=delay),
+            controller=ControllerSettings(
+                lqr_input=args.lqr,
+                filter_time=args.filter_time,
+                mode=args.mode,
+                delay_compensation=comp,
+            ),
+            allocation=AllocationSettings(solver=args.allocator),
+        )
+    except ValueError as exc:
+        raise InputError("options", None, str(exc)) from None
+
+
+def _check_output(path: str | None, option: str, suffixes: tuple[str, ...]) -> None:
+    if path is None:
+        return
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise InputError(path, None, f"{option} needs a file ending in {' or '.join(suffixes)}")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(path, None, f"folder {str(folder)!r} does not exist")
+
+
+def run_track(args: argparse.Namespace) -> int:
+    """Execute the ``track`` subcommand; returns the exit code."""
+    from ..plan import load_plan
+    from ..tracking.ensemble import track_many
+
+    settings = settings_from_args(args)
+    if args.runs < 1:
+        raise InputError("--runs", None, f"must be at least 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers", None, f"must be at least 1, got {args.workers}")
+    _check_output(args.output, "-o", (".json",))
+    _check_output(args.plot, "--plot", (".png", ".pdf", ".svg"))
+    _check_output(args.animate, "--animate", (".gif", ".mp4"))
+    if args.animate and args.animate.lower().endswith(".mp4"):
+        from ..plots.run import mp4_available
+
+        if not mp4_available():
+            raise InputError(
+                args.animate, None, "MP4 needs ffmpeg, which is not installed; use a .gif"
+            )
+    plan = load_plan(args.plan)
+    if not plan.status.ok:
+        print(
+            f"fieldplan track: warning: the plan is not solved ({plan.status.describe()}); "
+            "executing its best iterate",
+            file=sys.stderr,
+        )
+    try:
+        from ..tracking.tracker import Tracker
+
+        Tracker(plan, settings)  # validates the plan against its scenario before any work
+    except (ValueError, InputError) as exc:
+        raise InputError(args.plan, "scenario", str(exc)) from None
+
+    seeds = [args.seed + i for i in range(args.runs)]
+    cpus = os.cpu_count() or 1
+    workers = min(args.workers or cpus, cpus)
+
+    def progress(done: int, total: int, outcome: Any) -> None:
+        if total == 1:
+            return
+        if outcome.run is not None:
+            r = outcome.run
+            msg = (
+                f"NRMSE mean {100 * float(np.mean(r.nrmse)):.3f} %, contacts {r.n_contacts}, "
+                f"saturated {r.saturated_steps}"
+            )
+        else:
+            msg = f"failed: {outcome.error}"
+        print(f"run {done}/{total} (seed {outcome.seed}): {msg}", file=sys.stderr, flush=True)
+
+    if args.runs > 1:
+        print(
+            f"fieldplan track: {args.runs} runs on {min(workers, args.runs)} processes",
+            file=sys.stderr,
+            flush=True,
+        )
+    outcomes, ensemble = track_many(plan, settings, seeds, workers=workers, progress=progress)
+    failed = [o for o in outcomes if o.run is None]
+    for o in failed:
+        print(f"fieldplan track: run with seed {o.seed} failed: {o.error}", file=sys.stderr)
+    main = (
+        outcomes[0].run
+        if outcomes[0].run is not None
+        else next((o.run for o in outcomes if o.run is not None), None)
+    )
+    if main is None:
+        return EXIT_CONTACT_OR_FAILED
+    if args.runs > 1 and ensemble is not None:
+        main = main.with_ensemble(ensemble)
+    main.save(args.output)
+    print(summary_table(main))
+    if args.plot:
+        from ..plots.run import plot_run
+
+        plot_run(main, args.plot)
+    if args.animate:
+        from ..plots.run import animate_run
+
+        animate_run(main, args.animate)
+    contacts = sum(o.run.n_contacts for o in outcomes if o.run is not None)
+    return EXIT_CONTACT_OR_FAILED if (contacts or failed) else EXIT_OK
+
+
+def summary_table(run: Any) -> str:
+    """The compact per-ball table and overall figures printed by ``fieldplan track``."""
+    ens = run.ensemble
+    lines = []
+    if ens is None:
+        lines.append(f"{'ball':>4} {'NRMSE %':>9} {'max err mm':>11} {'final err mm':>13}")
+        for j in range(run.n_objects):
+            lines.append(
+                f"{j:>4} {100 * run.nrmse[j]:9.3f} {1e3 * run.max_error[j]:11.2f} "
+                f"{1e3 * run.final_error[j]:13.2f}"
+            )
+        lines.append(f"mean {100 * float(np.mean(run.nrmse)):9.3f}")
+    else:
+        k = ens.runs
+        lines.append(
+            f"{'ball':>4} {'NRMSE % (seed ' + str(run.settings.get('seed')) + ')':>18} "
+            f"{'mean of ' + str(k):>11} {'min..max':>15} {'max err mm':>11} {'final err mm':>13}"
+        )
+        for j in range(run.n_objects):
+            col = 100 * ens.nrmse[:, j]
+            lines.append(
+                f"{j:>4} {100 * run.nrmse[j]:18.3f} {col.mean():11.3f} "
+                f"{col.min():7.3f}..{col.max():<7.3f} {1e3 * run.max_error[j]:11.2f} "
+                f"{1e3 * run.final_error[j]:13.2f}"
+            )
+        lines.append(
+            f"mean {100 * float(np.mean(run.nrmse)):18.3f} {100 * float(np.mean(ens.nrmse)):11.3f}"
+        )
+    clear = run.min_clearance
+    lines.append(
+        f"contacts {run.n_contacts}"
+        + (f" (all runs: {int(ens.contacts.sum())})" if ens is not None else "")
+        + f", saturated steps {run.saturated_steps}/{len(run.saturated)}"
+        + (f" (all runs: {int(ens.saturated_steps.sum())})" if ens is not None else "")
+        + (f", min clearance {1e3 * clear:.2f} mm" if math.isfinite(clear) else "")
+        + f", allocation median {run.allocation_median_ms:.3f} ms"
+        + (f", failed runs {ens.failed}" if ens is not None and ens.failed else "")
+        + (f", allocation fallbacks {run.allocation_fallbacks}" if run.allocation_fallbacks else "")
+    )
+    return "\n".join(lines)

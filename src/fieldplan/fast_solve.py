@@ -1,0 +1,375 @@
+"""Solving the ``fast`` transcription: warm start, pair screening, IPOPT + MUMPS.
+
+:func:`solve_fast` is what ``Transcription.solve`` of the fast method calls:
+
+1. **Warm start** (part of the method, timed as solve time). The initial guess' paths are
+   bent sideways (every ball to its right, so head-on swaps do not start exactly on top of
+   each other, where the collision constraint has a zero gradient). Optionally
+   (``FastSettings.smooth``) they are then smoothed by a small positions-only NLP on a
+   coarse grid; measured, that often leads to a worse local optimum, so it is off.
+2. **Pair screening.** Only pairs that come within ``screen_distance`` pitches of contact
+   in the current iterate get collision rows; the solution is checked against every pair
+   and the solve repeated, warm-started, with the violated pairs added, until no pair is
+   violated (at most ``max_rounds`` times, then every pair is constrained).
+3. **IPOPT** with the stage-wise derivatives of :mod:`fieldplan.fast` and MUMPS without
+   its own scaling (``mumps_scaling = 0``, ``mumps_permuting_scaling = 0``), which cuts
+   the linear-solver time about four-fold on these KKT systems.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .initializers import InitialGuess, states_from_positions
+from .notation import pair_indices
+from .scenario import Scenario
+from .transcription import Transcription
+
+#: Fewest and most knots of the coarse path used for the warm start.
+PATH_KNOTS = (11, 41)
+
+
+def _clearances(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
+    """``(P,)`` smallest center distance minus ``r_k + r_l + r_eps`` over the knots ``1..``."""
+    r = scenario.radii()
+    out = []
+    for k, q in pair_indices(scenario.n_objects):
+        need = r[k] + r[q] + scenario.plan.safety_margin
+        dist = np.linalg.norm(positions[1:, k] - positions[1:, q], axis=-1)
+        out.append(float(dist.min()) - need if len(dist) else math.inf)
+    return np.array(out)
+
+
+def screen_pairs(
+    scenario: Scenario, positions: np.ndarray, distance: float
+) -> list[tuple[int, int]]:
+    """Pairs whose clearance along ``positions (N, M, D)`` is below ``distance`` (m)."""
+    pairs = pair_indices(scenario.n_objects)
+    c = _clearances(scenario, positions)
+    return [pr for pr, ci in zip(pairs, c, strict=True) if ci < distance]
+
+
+def bend_paths(scenario: Scenario, positions: np.ndarray, amount: float) -> np.ndarray:
+    """Bend every path to its right by ``amount`` m at mid-path (kept in the workspace)."""
+    n = positions.shape[0]
+    if scenario.dim != 2 or amount == 0.0:
+        return positions.copy()
+    d = scenario.goals() - scenario.starts()
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    right = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.maximum(length, 1e-12)
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    out = positions + amount * np.sin(np.pi * s) * right[None]
+    lo, hi = scenario.center_bounds()
+    return np.clip(out, lo[None], hi[None])
+
+
+def smooth_paths(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
+    """Collision-free smooth paths near ``positions (N, M, D)`` (warm start, step 1).
+
+    Solves, on a coarse grid, ``min sum |p[k+1] - 2 p[k] + p[k-1]|^2`` subject to eq. (24)
+    for the pairs that come close, the workspace and fixed end points; returns the result
+    resampled to the N knots (or ``positions`` when the small NLP fails).
+    """
+    n, m, d = positions.shape
+    if m < 2:
+        return positions
+    nc = int(min(max(PATH_KNOTS[0], (n - 1) // 5 + 1), PATH_KNOTS[1], n))
+    s_fine = np.linspace(0.0, 1.0, n)
+    s_c = np.linspace(0.0, 1.0, nc)
+    coarse = np.stack(
+        [[np.interp(s_c, s_fine, positions[:, j, a]) for a in range(d)] for j in range(m)]
+    ).transpose(2, 0, 1)
+    pitch = scenario.platform.pitch
+    pairs = screen_pairs(scenario, coarse, 4 * pitch)
+    if not pairs:
+        return positions
+    pm = ca.SX.sym("p", nc * m * d)
+    P = ca.reshape(pm, m * d, nc)
+    acc = P[:, 2:] - 2 * P[:, 1:-1] + P[:, :-2]
+    cost = ca.sumsqr(acc) * (nc - 1) ** 2
+    r = scenario.radii()
+    rows = []
+    for k, q in pairs:
+        need = (r[k] + r[q] + scenario.plan.safety_margin) / pitch
+        diff = P[k * d : (k + 1) * d, 1:-1] - P[q * d : (q + 1) * d, 1:-1]
+        rows.append(ca.vec(ca.sum1(diff * diff)) / need**2 - 1.0)
+    lo, hi = scenario.center_bounds()
+    lbx = np.tile((lo / pitch).ravel(), nc)
+    ubx = np.tile((hi / pitch).ravel(), nc)
+    x0 = (coarse / pitch).ravel()
+    for end in (0, nc - 1):
+        sl = slice(end * m * d, (end + 1) * m * d)
+        lbx[sl] = ubx[sl] = x0[sl]
+    solver = ca.nlpsol(
+        "fieldplan_path",
+        "ipopt",
+        {"x": pm, "f": cost, "g": ca.vertcat(*rows)},
+        {
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+            "ipopt.max_iter": 200,
+            "ipopt.tol": 1e-6,
+            "ipopt.mumps_scaling": 0,
+            "ipopt.mumps_permuting_scaling": 0,
+        },
+    )
+    res = solver(x0=np.clip(x0, lbx, ubx), lbx=lbx, ubx=ubx, lbg=0.0, ubg=np.inf)
+    if not solver.stats().get("success", False):
+        return positions
+    sol = np.asarray(res["x"]).reshape(nc, m, d) * pitch
+    fine = np.stack(
+        [[np.interp(s_fine, s_c, sol[:, j, a]) for a in range(d)] for j in range(m)]
+    ).transpose(2, 0, 1)
+    return fine
+
+
+class _Callback(ca.Callback):
+    """IPOPT iteration callback: progress, latest iterate, stop request."""
+
+    def __init__(
+        self,
+        nx: int,
+        ng: int,
+        report: Callable[[Any], None] | None,
+        should_stop: Callable[[], bool] | None,
+        offset: int,
+        start: float,
+    ) -> None:
+        ca.Callback.__init__(self)
+        self.nx, self.ng = nx, ng
+        self.report, self.should_stop = report, should_stop
+        self.offset, self.start = offset, start
+        self.iteration = 0
+        self.last_x: np.ndarray | None = None
+        self.construct("fieldplan_fast_progress", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: Any) -> list[int]:
+        self.last_x = np.asarray(arg[0]).ravel().copy()
+        if self.report is not None:
+            from .solve import Progress
+
+            g = np.asarray(arg[2]).ravel()
+            self.report(
+                Progress(
+                    self.offset + self.iteration,
+                    float(arg[1]),
+                    float(np.max(np.abs(g), initial=0.0)),
+                    time.perf_counter() - self.start,
+                )
+            )
+        self.iteration += 1
+        stop = bool(self.should_stop()) if self.should_stop is not None else False
+        return [1 if stop else 0]
+
+
+def fast_ipopt_options(scenario: Scenario) -> dict[str, Any]:
+    """IPOPT options of the fast method (the baseline's, MUMPS without its own scaling)."""
+    from .solve import ipopt_options
+
+    opts = ipopt_options(scenario)
+    opts["ipopt.mumps_scaling"] = 0
+    opts["ipopt.mumps_permuting_scaling"] = 0
+    return opts
+
+
+def solve_fast(
+    tr: Transcription,
+    guess: InitialGuess,
+    progress: Callable[[Any], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    solver_options: dict[str, Any] | None = None,
+) -> tuple[np.ndarray, str, int, dict[str, Any]]:
+    """Solve the fast transcription from an initial guess.
+
+    Parameters
+    ----------
+    tr
+        A transcription from :func:`fieldplan.fast.build_fast`.
+    guess
+        Initial guess (SI units), e.g. from :func:`fieldplan.solve.make_guess`.
+    progress
+        Called with a :class:`fieldplan.solve.Progress` at every IPOPT iteration.
+    should_stop
+        Polled at every iteration; True stops the solve (``User_Requested_Stop``).
+    solver_options
+        Extra ``nlpsol`` options (override the defaults).
+
+    Returns
+    -------
+    z
+        The decision vector of the full problem.
+    return_status
+        IPOPT's status of the last solve.
+    iterations
+        IPOPT iterations over all rounds.
+    extra
+        ``rounds``, ``pairs`` per round, ``warm_start_time``, ``setup_time``,
+        ``t_wall_*`` function times, ``warm_start_cost``.
+    """
+    problem = tr.options["_fast"]
+    settings = problem.settings
+    scenario = tr.scenario
+    start = time.perf_counter()
+    extra: dict[str, Any] = {"rounds": 0, "pairs": [], "setup_time": 0.0}
+    for key in ("t_wall_nlp_hess_l", "t_wall_nlp_jac_g", "t_wall_nlp_grad_f", "t_wall_nlp_g"):
+        extra[key] = 0.0
+
+    # --- warm start: bent, smoothed, collision-free paths; commands as guessed
+    positions = guess.states[..., 0::2]
+    if scenario.n_objects > 1:
+        positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
+        if settings.smooth:
+            positions = smooth_paths(scenario, positions)
+        states = states_from_positions(positions, guess.horizon)
+    else:
+        states = guess.states
+    z = np.clip(tr.pack(states, guess.commands, None, guess.horizon), tr.lbx, tr.ubx)
+    extra["warm_start_time"] = time.perf_counter() - start
+
+    all_pairs = pair_indices(scenario.n_objects)
+    dist = settings.screen_distance * scenario.platform.pitch
+    if settings.screen_pairs:
+        pairs = screen_pairs(scenario, tr.unpack(z)["states"][..., 0::2], dist)
+    else:
+        pairs = list(all_pairs)
+    lam_x: np.ndarray | None = None
+    iterations = 0
+    status = "unknown"
+    for rnd in range(settings.max_rounds + 1):
+        t0 = time.perf_counter()
+        fns, lbg, ubg, _ = problem.functions(scenario, tr.scaling, pairs)
+        cb = _Callback(tr.blocks.total, len(lbg), progress, should_stop, iterations, start)
+        opts = fast_ipopt_options(scenario)
+        opts.update(fns.solver_options())
+        opts["iteration_callback"] = cb
+        if rnd > 0:
+            opts["ipopt.warm_start_init_point"] = "yes"
+            opts["ipopt.mu_init"] = 1e-4
+            opts["ipopt.warm_start_bound_push"] = 1e-6
+            opts["ipopt.warm_start_mult_bound_push"] = 1e-6
+        opts.update(solver_options or {})
+        solver = ca.nlpsol("fieldplan_fast", "ipopt", {"x": fns.z, "f": fns.f, "g": fns.g}, opts)
+        extra["setup_time"] += time.perf_counter() - t0
+        args: dict[str, Any] = {"x0": z, "lbx": tr.lbx, "ubx": tr.ubx, "lbg": lbg, "ubg": ubg}
+        if lam_x is not None:
+            args["lam_x0"] = lam_x
+        try:
+            res = solver(**args)
+            z = np.asarray(res["x"]).ravel()
+            lam_x = np.asarray(res["lam_x"]).ravel()
+            st = solver.stats()
+            status = str(st.get("return_status", "unknown"))
+            iterations += int(st.get("iter_count", cb.iteration))
+            for key in list(extra):
+                if key.startswith("t_wall_"):
+                    extra[key] += float(st.get(key, 0.0))
+        except RuntimeError:
+            z = cb.last_x if cb.last_x is not None else z
+            status = "Error_In_Step_Computation"
+            iterations += cb.iteration
+        extra["rounds"] = rnd + 1
+        extra["pairs"].append(len(pairs))
+        if status == "User_Requested_Stop" or len(pairs) == len(all_pairs):
+            break
+        # every pair on the solution: add the violated ones (and those near contact)
+        pos = tr.unpack(z)["states"][..., 0::2]
+        c = _clearances(scenario, pos)
+        have = set(pairs)
+        tol = 1e-9
+        new = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < tol and pr not in have]
+        if not new:
+            break
+        near = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < dist / 2]
+        pairs = sorted(have | set(new) | set(near), key=all_pairs.index)
+        if rnd + 1 == settings.max_rounds:
+            pairs = list(all_pairs)
+    return z, status, iterations, extra
+
+
+def plan_fast(
+    tr: Transcription,
+    guess: InitialGuess,
+    *,
+    progress: Callable[[Any], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> Any:
+    """Solve with :func:`solve_fast` and package the result as a :class:`~fieldplan.plan.Plan`.
+
+    Mirrors :func:`fieldplan.solve.solve_transcription` (same status map, cost, forces
+    ``F(x[n], v[n])`` and statistics) until ``solve.py`` calls ``tr.solve`` itself.
+    """
+    from .plan import Plan, SolverStats, Status
+    from .solve import _STATUS
+
+    scenario = tr.scenario
+    t1 = time.perf_counter()
+    z, rs, iters, extra = solve_fast(tr, guess, progress, should_stop)
+    solve_time = time.perf_counter() - t1
+    status = _STATUS.get(rs, Status.FAILED)
+    if not np.all(np.isfinite(z)):
+        status = Status.FAILED
+        rs += " (non-finite values in the iterate)"
+        z = np.where(np.isfinite(z), z, 0.0)
+    arrays = tr.unpack(z)
+    commands, horizon = arrays["commands"], arrays["horizon"]
+    cost = float(np.sum(commands**2))
+    if scenario.plan.free_time:
+        cost += scenario.plan.time_weight * horizon
+    extra = dict(extra, method_build_time=tr.build_time, z=None)
+    extra.pop("z")
+    return Plan(
+        status=status,
+        cost=cost,
+        hold=scenario.plan.hold,
+        integrator=scenario.plan.integrator,
+        times=np.linspace(0.0, horizon, tr.n_knots),
+        states=arrays["states"],
+        forces=arrays["forces"],
+        commands=commands,
+        actuators=tr.model.actuators.positions,
+        objects=tuple(
+            {"radius": o.radius, "mass": o.mass, "effective_mass": o.effective_mass}
+            for o in scenario.objects
+        ),
+        solver=SolverStats(
+            name="ipopt/fast",
+            return_status=rs,
+            iterations=iters,
+            build_time=tr.build_time,
+            init_time=guess.time,
+            solve_time=solve_time,
+            constraint_violation=tr.violation(z),
+            extra=extra,
+        ),
+        scenario=scenario.to_dict(),
+        init=guess.init,
+    )

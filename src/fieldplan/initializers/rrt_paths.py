@@ -1,0 +1,722 @@
+"""Collision-free initial paths for several balls from a sampling-based planner.
+
+This module implements the initialization step of Algorithm 1 of the reference
+paper: a collision-free path for all ``M`` spherical objects is planned jointly
+with OMPL (RRT-Connect by default) in the ``M * D`` dimensional configuration
+space, simplified, and then every object's path is parametrized on ``[0, 1]``
+by a smoothing spline and sampled at ``N`` knots.
+
+Collision-free means (paper eq. 24) that for every pair ``k < l``::
+
+    ||p_k - p_l|| >= r_k + r_l + margin
+
+and that every center lies inside its allowed box ``lower[k] <= p_k <= upper[k]``
+(the caller has already shrunk the box by the radius).
+
+Notes on OMPL 2.x (nanobind bindings) as used here
+--------------------------------------------------
+* States come from ``space.allocState()`` and are indexed as ``s[i]``.
+* The state validity checker is a plain Python callable ``state -> bool``. It must
+  return a real Python ``bool``: returning ``numpy.bool_`` makes ``solve`` fail with
+  ``RuntimeError: std::bad_cast``.
+* ``ompl.base.MotionValidator`` can be subclassed in Python (override
+  ``checkMotion(s1, s2)``). We use that to check every straight joint-space motion
+  *exactly* (closed-form minimum of each pairwise distance along the segment), so the
+  planned polyline is collision-free between waypoints and not only at the states
+  sampled at the validity-checking resolution.
+* ``ompl.util.RNG.setSeed(seed)`` seeds the generator that produces the seeds of all
+  RNG instances created afterwards (planner, state sampler, path simplifier). Calling
+  it again after random numbers were generated logs the OMPL error "Random number
+  generation already started. Changing seed now will not lead to deterministic
+  sampling." but *does* reseed that generator, so re-seeding before the planning
+  objects are built gives bit-identical results for repeated calls in one process
+  (``RNG.getSeed()`` keeps reporting the first seed, though). A seed of 0 is rejected
+  by OMPL ("seed cannot be 0"), so seeds are mapped to ``seed % (2**31 - 1) + 1``.
+  There is no per-planner seed in the Python API (only ``RNG(localSeed)`` for
+  stand-alone RNG objects). All of this happens under a module lock.
+* The default console log level of the wheel is ``LOG_DEBUG``; logging is silenced
+  (``LOG_NONE``) for the duration of a call and restored afterwards.
+* nanobind prints "leaked instances" warnings at interpreter exit if OMPL objects
+  (spaces, planners, Python motion validators, ...) are still alive, e.g. held in module
+  globals. Nothing from OMPL is kept after :func:`plan_joint_path` returns.
+* ``PathSimplifier.simplifyMax`` (= ``SimpleSetup.simplifySolution()`` with zero
+  duration) runs without a time limit, so simplification is deterministic as well;
+  ``simplify(path, maxTime)`` would not be.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+from scipy.interpolate import make_splprep
+
+from ..errors import FieldplanError
+
+__all__ = ["JointPath", "RRTFailure", "plan_joint_path", "sample_path"]
+
+logger = logging.getLogger(__name__)
+
+#: Obstacle predicate: ``positions (M, D) -> True if the configuration is valid``.
+Obstacle = Callable[[np.ndarray], bool]
+
+_PLANNERS = {"rrtconnect": ("RRTConnect", og.RRTConnect), "rrt": ("RRT", og.RRT)}
+_LOCK = threading.Lock()
+
+# Interior states/motions must clear the pairwise constraint by this much (relative to
+# the largest required separation) so floating point round-off in OMPL's interpolation
+# can never produce a violation of the exact constraint.
+_REL_TOL = 1e-9
+# Validity-checking step (absolute, in workspace units) as a fraction of the smallest
+# required center distance min(r_k + r_l + margin). Only relevant for user obstacles:
+# ball-ball clearance and the box are checked exactly along each motion.
+_RESOLUTION_FRACTION = 0.25
+# Spacing of the interpolated waypoints in joint space, relative to the smallest
+# required center distance, and bounds on their number.
+_WAYPOINT_SPACING_FRACTION = 1.0
+_MAX_WAYPOINTS = 400
+_MAX_ATTEMPTS = 3
+
+
+class RRTFailure(FieldplanError, RuntimeError):
+    """The sampling-based planner could not produce a valid collision-free path.
+
+    A :class:`RuntimeError` and a :class:`~fieldplan.errors.FieldplanError` (so the
+    command line reports it as a one-line message).
+    """
+
+
+@dataclass(frozen=True, eq=False)
+class JointPath:
+    """Collision-free piecewise-linear path of all objects in joint configuration space.
+
+    Attributes
+    ----------
+    waypoints : numpy.ndarray
+        ``(K, M, D)`` waypoints; ``waypoints[0]`` are the starts and ``waypoints[-1]``
+        the goals. The straight segments between consecutive waypoints are collision-free.
+    planner : str
+        Name of the OMPL planner that produced the path, e.g. ``"RRTConnect"``.
+    planning_time : float
+        Wall-clock time in seconds spent in OMPL (planning plus simplification).
+    simplified : bool
+        Whether the raw planner output was simplified (shortcutting etc.).
+    radii : numpy.ndarray or None
+        ``(M,)`` radii used for planning; lets :func:`sample_path` re-check clearance.
+    margin : float
+        Extra clearance used for planning.
+    lower, upper : numpy.ndarray or None
+        ``(M, D)`` bounds for the centers used for planning.
+    obstacles : tuple of callables
+        Extra validity predicates used for planning (``positions (M, D) -> bool``).
+    """
+
+    waypoints: np.ndarray
+    planner: str
+    planning_time: float
+    simplified: bool
+    radii: np.ndarray | None = None
+    margin: float = 0.0
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+    obstacles: tuple[Obstacle, ...] = ()
+
+    @property
+    def n_objects(self) -> int:
+        """Number of objects ``M``."""
+        return int(self.waypoints.shape[1])
+
+    @property
+    def dim(self) -> int:
+        """Workspace dimension ``D``."""
+        return int(self.waypoints.shape[2])
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+class _Geometry:
+    """Exact validity tests for configurations and straight joint-space motions."""
+
+    def __init__(
+        self,
+        radii: np.ndarray,
+        margin: float,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        obstacles: Sequence[Obstacle] = (),
+        pad: float = 0.0,
+    ) -> None:
+        self.m, self.d = lower.shape
+        self.lower = lower
+        self.upper = upper
+        self.obstacles = tuple(obstacles)
+        self.i, self.j = np.triu_indices(self.m, k=1)
+        self.required = radii[self.i] + radii[self.j] + margin
+        scale = float(self.required.max()) if self.required.size else 1.0
+        # extra clearance demanded of planned (non start/goal) states and motions
+        self.extra = _REL_TOL * scale + pad
+
+    # -- configurations -------------------------------------------------------------
+    def pair_distances(self, p: np.ndarray) -> np.ndarray:
+        """Center distances of all pairs ``k < l``; ``p`` is ``(..., M, D)``."""
+        return np.linalg.norm(p[..., self.i, :] - p[..., self.j, :], axis=-1)
+
+    def in_bounds(self, p: np.ndarray) -> np.ndarray:
+        """Per-object box test, ``(..., M)`` booleans."""
+        return np.all((p >= self.lower) & (p <= self.upper), axis=-1)
+
+    def obstacles_ok(self, p: np.ndarray) -> bool:
+        return all(bool(ob_fn(p)) for ob_fn in self.obstacles)
+
+    def config_ok(self, p: np.ndarray, extra: float = 0.0) -> bool:
+        """Whether the ``(M, D)`` configuration is valid (with extra clearance)."""
+        if not bool(np.all(self.in_bounds(p))):
+            return False
+        if self.required.size and not bool(np.all(self.pair_distances(p) >= self.required + extra)):
+            return False
+        return self.obstacles_ok(p)
+
+    def explain(self, p: np.ndarray, what: str) -> str | None:
+        """Plain-words description of what is wrong with a configuration, or None."""
+        problems = []
+        outside = np.flatnonzero(~self.in_bounds(p))
+        for k in outside:
+            problems.append(
+                f"object {k} at {np.round(p[k], 6).tolist()} is outside its allowed box "
+                f"[{np.round(self.lower[k], 6).tolist()}, {np.round(self.upper[k], 6).tolist()}]"
+            )
+        if self.required.size:
+            dist = self.pair_distances(p)
+            for q in np.flatnonzero(dist < self.required):
+                problems.append(
+                    f"objects {self.i[q]} and {self.j[q]} are too close "
+                    f"(center distance {dist[q]:.6g} < required {self.required[q]:.6g} "
+                    "= r_k + r_l + margin)"
+                )
+        for n, ob_fn in enumerate(self.obstacles):
+            if not bool(ob_fn(p)):
+                problems.append(f"obstacle predicate #{n} rejects it")
+        if not problems:
+            return None
+        return f"The {what} configuration is invalid: " + "; ".join(problems) + "."
+
+    # -- straight motions -----------------------------------------------------------
+    def segment_min_distances(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+        """Exact minimum pairwise distance along straight motions ``p0 -> p1``.
+
+        ``p0``, ``p1`` are ``(..., M, D)``; returns ``(..., P)`` for the pairs ``k < l``.
+        The relative position of a pair is affine in the motion parameter, so its norm
+        is minimized in closed form.
+        """
+        a = p0[..., self.i, :] - p0[..., self.j, :]
+        b = (p1[..., self.i, :] - p1[..., self.j, :]) - a
+        bb = np.einsum("...d,...d->...", b, b)
+        ab = np.einsum("...d,...d->...", a, b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(bb > 0.0, -ab / np.where(bb > 0.0, bb, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        return np.linalg.norm(a + t[..., None] * b, axis=-1)
+
+    def motion_ok(self, p0: np.ndarray, p1: np.ndarray, step: float) -> bool:
+        """Whether the straight motion is valid for all parameters in ``[0, 1]``.
+
+        Both endpoints must already be known to be valid (OMPL does *not* guarantee that
+        for the second state, so the caller checks it). The box is convex, so valid
+        endpoints imply a valid segment. Pairwise clearance is checked exactly: along
+        the motion every pair must keep ``min(required + extra, d(0), d(1))``, which is at
+        least ``required`` for valid endpoints. Obstacle predicates (if any) are checked
+        at states spaced at most ``step`` apart.
+        """
+        if self.required.size:
+            dmin = self.segment_min_distances(p0, p1)
+            thresh = np.minimum(
+                self.required + self.extra,
+                np.minimum(self.pair_distances(p0), self.pair_distances(p1)),
+            )
+            if not bool(np.all(dmin >= thresh)):
+                return False
+        if self.obstacles:
+            n = max(1, math.ceil(float(np.linalg.norm(p1 - p0)) / step))
+            for t in np.arange(1, n) / n:
+                if not self.obstacles_ok(p0 + t * (p1 - p0)):
+                    return False
+        return True
+
+    def path_violations(self, w: np.ndarray, step: float) -> list[str]:
+        """Exact check of a piecewise-linear joint path ``(K, M, D)``; list of problems."""
+        problems = []
+        bad_wp = np.flatnonzero(~np.all(self.in_bounds(w), axis=-1))
+        if bad_wp.size:
+            problems.append(f"waypoints {bad_wp.tolist()} outside the box")
+        if self.required.size:
+            bad = np.flatnonzero(np.any(self.pair_distances(w) < self.required, axis=-1))
+            if bad.size:
+                problems.append(f"waypoints {bad.tolist()} violate clearance")
+            if len(w) > 1:
+                seg = self.segment_min_distances(w[:-1], w[1:])
+                bad = np.flatnonzero(np.any(seg < self.required, axis=-1))
+                if bad.size:
+                    problems.append(f"segments {bad.tolist()} violate clearance")
+        if self.obstacles:
+            for s in range(len(w) - 1):
+                n = max(1, math.ceil(4.0 * float(np.linalg.norm(w[s + 1] - w[s])) / step))
+                if not all(
+                    self.obstacles_ok(w[s] + t * (w[s + 1] - w[s]))
+                    for t in np.linspace(0.0, 1.0, n + 1)
+                ):
+                    problems.append(f"segment {s} violates an obstacle predicate")
+        return problems
+
+
+# ------------------------------------------------------------------------------- OMPL
+
+
+class _ExactMotionValidator(ob.MotionValidator):
+    """OMPL motion validator that delegates to :meth:`_Geometry.motion_ok`."""
+
+    def __init__(
+        self,
+        si: ob.SpaceInformation,
+        geometry: _Geometry,
+        state_ok: Callable[[np.ndarray], bool],
+        step: float,
+    ) -> None:
+        super().__init__(si)
+        self._geometry = geometry
+        self._state_ok = state_ok
+        self._step = step
+        self._n = geometry.m * geometry.d
+
+    def checkMotion(self, s1: ob.State, s2: ob.State) -> bool:  # noqa: N802 (OMPL API)
+        q0 = np.fromiter((s1[i] for i in range(self._n)), float, self._n)
+        q1 = np.fromiter((s2[i] for i in range(self._n)), float, self._n)
+        # OMPL only promises that s1 is valid; s2 may never have been checked (without
+        # this, simplified paths were seen to contain colliding vertices).
+        if not (self._state_ok(q0) and self._state_ok(q1)):
+            return False
+        shape = (self._geometry.m, self._geometry.d)
+        return bool(self._geometry.motion_ok(q0.reshape(shape), q1.reshape(shape), self._step))
+
+
+class _LogSilencer:
+    """Context manager setting OMPL's console log level to LOG_NONE temporarily."""
+
+    def __enter__(self) -> _LogSilencer:
+        self._previous = ou.getLogLevel()
+        ou.setLogLevel(ou.LOG_NONE)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        ou.setLogLevel(self._previous)
+
+
+def _ompl_seed(seed: int) -> int:
+    return int(seed) % (2**31 - 1) + 1
+
+
+def _run_ompl(
+    geometry: _Geometry,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    *,
+    seed: int,
+    time_limit: float,
+    planner_cls: type,
+    simplify: bool,
+    step: float,
+    spacing: float,
+) -> tuple[np.ndarray | None, str, float]:
+    """One seeded OMPL run. Returns ``(waypoints or None, status string, seconds)``.
+
+    All OMPL objects are local to this function, so they are freed on return.
+    """
+    m, d = starts.shape
+    n = m * d
+    ou.RNG.setSeed(_ompl_seed(seed))  # before any OMPL object that owns an RNG
+
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i, (lo, hi) in enumerate(zip(geometry.lower.ravel(), geometry.upper.ravel())):
+        bounds.setLow(i, float(lo))
+        bounds.setHigh(i, float(hi))
+    space.setBounds(bounds)
+
+    start_flat = starts.ravel()
+    goal_flat = goals.ravel()
+
+    def state_ok(q: np.ndarray) -> bool:
+        if geometry.config_ok(q.reshape(m, d), geometry.extra):
+            return True
+        # start and goal were verified against the exact constraint already
+        return bool(np.array_equal(q, start_flat) or np.array_equal(q, goal_flat))
+
+    def is_valid(state: ob.State) -> bool:
+        return state_ok(np.fromiter((state[i] for i in range(n)), float, n))
+
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(is_valid)
+    si.setMotionValidator(_ExactMotionValidator(si, geometry, state_ok, step))
+    space.setup()
+    si.setStateValidityCheckingResolution(min(0.5, step / space.getMaximumExtent()))
+    si.setup()
+
+    start = space.allocState()
+    goal = space.allocState()
+    for i in range(n):
+        start[i] = float(start_flat[i])
+        goal[i] = float(goal_flat[i])
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(start, goal)
+
+    planner = planner_cls(si)
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+
+    t0 = time.perf_counter()
+    status = planner.solve(ob.timedPlannerTerminationCondition(float(time_limit)))
+    exact = pdef.hasExactSolution() and (
+        status.getStatus() == ob.PlannerStatus.PlannerStatusType.EXACT_SOLUTION
+    )
+    if not exact:
+        return None, status.asString(), time.perf_counter() - t0
+
+    path = pdef.getSolutionPath()
+    if simplify:
+        og.PathSimplifier(si, pdef.getGoal()).simplifyMax(path)
+    length = path.length()
+    count = int(np.clip(math.ceil(length / spacing) + 1, path.getStateCount(), _MAX_WAYPOINTS))
+    if count > path.getStateCount():
+        path.interpolate(count)
+    waypoints = np.array([[s[i] for i in range(n)] for s in path.getStates()], dtype=float)
+    elapsed = time.perf_counter() - t0
+    return waypoints.reshape(-1, m, d), status.asString(), elapsed
+
+
+# ------------------------------------------------------------------------- public API
+
+
+def _as_problem(
+    starts: np.ndarray,
+    goals: np.ndarray,
+    radii: np.ndarray,
+    margin: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    starts = np.array(starts, dtype=float)
+    goals = np.array(goals, dtype=float)
+    if starts.ndim != 2 or starts.shape != goals.shape:
+        raise ValueError(
+            f"starts and goals must both have shape (M, D), got {starts.shape} and {goals.shape}"
+        )
+    m, d = starts.shape
+    radii = np.broadcast_to(np.asarray(radii, dtype=float), (m,)).copy()
+    lower = np.broadcast_to(np.asarray(lower, dtype=float), (m, d)).copy()
+    upper = np.broadcast_to(np.asarray(upper, dtype=float), (m, d)).copy()
+    if not np.all(np.isfinite(np.concatenate([starts.ravel(), goals.ravel()]))):
+        raise ValueError("starts and goals must be finite")
+    if np.any(radii < 0) or not (np.isfinite(margin) and margin >= 0):
+        raise ValueError("radii and margin must be non-negative")
+    if not np.all(upper > lower):
+        raise ValueError("every upper bound must be strictly larger than its lower bound")
+    return starts, goals, radii, lower, upper
+
+
+def plan_joint_path(
+    starts: np.ndarray,
+    goals: np.ndarray,
+    radii: np.ndarray,
+    margin: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    seed: int = 0,
+    time_limit: float = 5.0,
+    planner: str = "rrtconnect",
+    obstacles: Sequence[Obstacle] | None = None,
+    simplify: bool = True,
+    clearance_pad: float = 0.0,
+) -> JointPath:
+    """Plan a collision-free joint path for all objects with OMPL.
+
+    The planner works in the ``M * D`` dimensional ``RealVectorStateSpace`` whose bounds
+    are the per-object center bounds. A state is valid if every center is inside its
+    box, every pair keeps ``||p_k - p_l|| >= r_k + r_l + margin`` and every obstacle
+    predicate accepts it. Straight motions between states are validated exactly for
+    the pairwise clearance (closed-form minimum along the segment; the box is convex),
+    and obstacle predicates are checked at a resolution of a quarter of the smallest
+    required center distance. The solution is simplified
+    (``PathSimplifier.simplifyMax``), interpolated so consecutive waypoints are at most
+    about one smallest required center distance apart in joint space, and verified
+    again with an independent exact check before it is returned.
+
+    Parameters
+    ----------
+    starts, goals : numpy.ndarray
+        ``(M, D)`` start and goal centers.
+    radii : numpy.ndarray
+        ``(M,)`` radii (a scalar is broadcast).
+    margin : float
+        Extra clearance between the surfaces of any two objects.
+    lower, upper : numpy.ndarray
+        ``(M, D)`` bounds for each object's center (already shrunk by its radius;
+        ``(D,)`` is broadcast).
+    seed : int, optional
+        Seed for OMPL's random number generation. The same seed gives bit-identical
+        waypoints (as long as the planner finds a solution within ``time_limit``).
+    time_limit : float, optional
+        Planning time limit in seconds (per attempt).
+    planner : {"rrtconnect", "rrt"}, optional
+        OMPL planner (case-insensitive).
+    obstacles : sequence of callables, optional
+        Extra validity predicates ``positions (M, D) -> bool`` (True = valid).
+        ``None`` means no obstacles.
+    simplify : bool, optional
+        Whether to simplify (shortcut) the raw planner path.
+    clearance_pad : float, optional
+        Additional center distance demanded of every planned state and motion except
+        the start and goal themselves (default 0). A small pad (e.g. half the margin)
+        keeps shortcut segments off the constraint boundary, so :func:`sample_path` can
+        smooth more without reintroducing collisions. The returned path is verified
+        against the unpadded constraint.
+
+    Returns
+    -------
+    JointPath
+        Collision-free waypoints ``(K, M, D)`` from the starts to the goals.
+
+    Raises
+    ------
+    RRTFailure
+        If starts or goals are invalid (the message names the offending objects), or
+        if no exact solution is found within ``time_limit``.
+    ValueError
+        On inconsistent shapes or bounds, or an unknown planner name.
+    """
+    starts, goals, radii, lower, upper = _as_problem(starts, goals, radii, margin, lower, upper)
+    key = planner.lower().replace("-", "").replace("_", "")
+    if key not in _PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; choose one of {sorted(_PLANNERS)}")
+    planner_name, planner_cls = _PLANNERS[key]
+    if time_limit <= 0:
+        raise ValueError("time_limit must be positive")
+    if not (np.isfinite(clearance_pad) and clearance_pad >= 0):
+        raise ValueError("clearance_pad must be non-negative")
+    obstacle_fns = tuple(obstacles) if obstacles is not None else ()
+    geometry = _Geometry(radii, float(margin), lower, upper, obstacle_fns, clearance_pad)
+
+    problems = [
+        msg
+        for msg in (geometry.explain(starts, "start"), geometry.explain(goals, "goal"))
+        if msg is not None
+    ]
+    if problems:
+        raise RRTFailure(" ".join(problems))
+
+    if geometry.required.size:
+        min_required = float(geometry.required.min())
+    else:  # a single object: use the box size as the length scale
+        min_required = float(np.min(upper - lower)) / 4.0
+    min_required = max(min_required, 1e-9)
+    step = _RESOLUTION_FRACTION * min_required
+    spacing = _WAYPOINT_SPACING_FRACTION * min_required
+
+    total_time = 0.0
+    last_problem = ""
+    for attempt in range(_MAX_ATTEMPTS):
+        with _LOCK, _LogSilencer():
+            waypoints, status, elapsed = _run_ompl(
+                geometry,
+                starts,
+                goals,
+                seed=seed,
+                time_limit=time_limit,
+                planner_cls=planner_cls,
+                simplify=simplify,
+                step=step,
+                spacing=spacing,
+            )
+        total_time += elapsed
+        if waypoints is None:
+            raise RRTFailure(
+                f"{planner_name} found no exact collision-free path for {len(starts)} objects "
+                f"within the time limit of {time_limit:g} s (planner status: {status}). "
+                "Try a longer time_limit, another seed, or check that the goals are "
+                "reachable (enough free space for the objects to pass each other)."
+            )
+        # Round-off can push interpolated states an ulp outside the box.
+        waypoints = np.clip(waypoints, lower, upper)
+        waypoints[0] = starts
+        waypoints[-1] = goals
+        violations = geometry.path_violations(waypoints, step)
+        if not violations:
+            return JointPath(
+                waypoints=waypoints,
+                planner=planner_name,
+                planning_time=total_time,
+                simplified=simplify,
+                radii=radii,
+                margin=float(margin),
+                lower=lower,
+                upper=upper,
+                obstacles=obstacle_fns,
+            )
+        last_problem = "; ".join(violations)
+        logger.debug(
+            "attempt %d: planned path failed verification (%s); re-planning with a finer "
+            "validity-checking resolution",
+            attempt,
+            last_problem,
+        )
+        step /= 4.0
+    raise RRTFailure(
+        f"{planner_name} produced paths that failed the independent collision check "
+        f"after {_MAX_ATTEMPTS} attempts ({last_problem})."
+    )
+
+
+def _polyline(waypoints: np.ndarray, u: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Piecewise-linear interpolation of ``(K, M, D)`` waypoints at parameters ``s``."""
+    flat = waypoints.reshape(len(waypoints), -1)
+    idx = np.clip(np.searchsorted(u, s, side="right") - 1, 0, len(u) - 2)
+    lam = np.clip((s - u[idx]) / (u[idx + 1] - u[idx]), 0.0, 1.0)
+    out = flat[idx] + lam[:, None] * (flat[idx + 1] - flat[idx])
+    return out.reshape(len(s), *waypoints.shape[1:])
+
+
+def _smoothed(waypoints: np.ndarray, u: np.ndarray, s: np.ndarray, sigma: float) -> np.ndarray:
+    """Parametric smoothing spline through the waypoints, evaluated at ``s``.
+
+    ``sigma`` is the target RMS deviation per object and waypoint. The end points are
+    pinned by adding an affine correction that vanishes at the opposite end.
+    """
+    k_pts, m, d = waypoints.shape
+    flat = waypoints.reshape(k_pts, m * d)
+    k = 3 if k_pts >= 4 else 1
+    spl, _ = make_splprep(list(flat.T), u=u, k=k, s=k_pts * m * sigma**2)
+    ends = np.asarray(spl(np.array([0.0, 1.0]))).T
+    values = np.asarray(spl(s)).T
+    values = values + (1.0 - s)[:, None] * (flat[0] - ends[0]) + s[:, None] * (flat[-1] - ends[1])
+    return values.reshape(len(s), m, d)
+
+
+def sample_path(path: JointPath, n_knots: int, smoothing: float | None = None) -> np.ndarray:
+    """Sample a joint path at ``n_knots`` equally spaced parameters with a smoothing spline.
+
+    All objects share one parameter ``s`` in ``[0, 1]``: the cumulative joint-space arc
+    length of the waypoints, normalized, so the objects stay synchronized as in the
+    joint plan. A parametric smoothing spline (``scipy.interpolate.make_splprep``) is
+    fitted to all ``M * D`` coordinates, its end points are pinned to the starts and
+    goals, and it is evaluated at ``s_n = n / (N - 1)``.
+
+    If the path carries its planning data (``radii``, ``margin``, bounds, obstacles,
+    as returned by :func:`plan_joint_path`), the smoothed curve is checked at the knots
+    and densely in between (at least 8 evaluations per waypoint interval and per knot
+    interval). On a violation the smoothing is reduced (``sigma / 4``, ``sigma / 16``,
+    an interpolating spline) and finally the piecewise-linear interpolation of the
+    collision-free waypoints is used; each step is reported with ``logging.debug``.
+
+    Parameters
+    ----------
+    path : JointPath
+        Planned joint path.
+    n_knots : int
+        Number of knots ``N >= 2``.
+    smoothing : float, optional
+        Target RMS deviation (same unit as the positions) between the spline and the
+        waypoints, per object and waypoint. ``0`` gives an interpolating cubic spline.
+        ``None`` (default) uses a tenth of the smallest required center distance
+        ``min(r_k + r_l + margin)`` (or 1e-3 of the path's extent if no radii are known).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_knots, M, D)`` positions; the first equals the starts and the last the goals
+        exactly.
+    """
+    if n_knots < 2:
+        raise ValueError("n_knots must be at least 2")
+    if smoothing is not None and not (np.isfinite(smoothing) and smoothing >= 0):
+        raise ValueError("smoothing must be a non-negative number or None")
+    w = np.asarray(path.waypoints, dtype=float)
+    if w.ndim != 3 or len(w) < 1:
+        raise ValueError("path.waypoints must have shape (K, M, D) with K >= 1")
+    starts, goals = w[0].copy(), w[-1].copy()
+    s = np.linspace(0.0, 1.0, n_knots)
+
+    seg = np.linalg.norm((w[1:] - w[:-1]).reshape(len(w) - 1, -1), axis=1)
+    keep = np.concatenate([[True], seg > 0.0])
+    w_unique = w[keep]
+    if len(w_unique) < 2:  # the objects do not move at all
+        return np.repeat(starts[None], n_knots, axis=0)
+    if not keep[-1]:  # keep the exact goal as the last waypoint
+        w_unique[-1] = goals
+    cum = np.concatenate([[0.0], np.cumsum(seg[keep[1:]])])
+    u = cum / cum[-1]
+    u[-1] = 1.0
+
+    geometry = None
+    if path.radii is not None:
+        m, d = w.shape[1:]
+        lower = path.lower if path.lower is not None else np.full((m, d), -np.inf)
+        upper = path.upper if path.upper is not None else np.full((m, d), np.inf)
+        geometry = _Geometry(
+            np.asarray(path.radii, float), float(path.margin), lower, upper, path.obstacles
+        )
+
+    if smoothing is None:
+        if geometry is not None and geometry.required.size:
+            sigma = 0.1 * float(geometry.required.min())
+        else:
+            extent = float(np.ptp(w.reshape(-1, w.shape[-1]), axis=0).max())
+            sigma = 1e-3 * extent
+    else:
+        sigma = float(smoothing)
+
+    n_dense = 8 * max(len(w_unique), n_knots) + 1
+    s_check = np.union1d(s, np.linspace(0.0, 1.0, n_dense))
+
+    def valid(samples: np.ndarray) -> bool:
+        if geometry is None:
+            return True
+        return all(geometry.config_ok(p) for p in samples)
+
+    candidates = [sigma, sigma / 4.0, sigma / 16.0, 0.0] if sigma > 0 else [0.0]
+    for level, sig in enumerate(candidates):
+        try:
+            dense = _smoothed(w_unique, u, s_check, sig)
+        except ValueError as err:  # pragma: no cover - defensive (degenerate fits)
+            logger.debug("smoothing spline fit failed for sigma=%g: %s", sig, err)
+            continue
+        if valid(dense):
+            if level:
+                logger.debug(
+                    "sample_path: smoothing reduced to sigma=%g (from %g) to stay collision-free",
+                    sig,
+                    sigma,
+                )
+            out = dense[np.searchsorted(s_check, s)]
+            out[0], out[-1] = starts, goals
+            return out
+        logger.debug(
+            "sample_path: smoothing spline with sigma=%g violates clearance or bounds",
+            sig,
+        )
+    logger.debug(
+        "sample_path: falling back to piecewise-linear interpolation of the "
+        "collision-free waypoints (smoothing would reintroduce collisions)"
+    )
+    out = _polyline(w_unique, u, s)
+    if geometry is not None:  # undo round-off outside the box
+        out = np.clip(out, geometry.lower, geometry.upper)
+    out[0], out[-1] = starts, goals
+    return out

@@ -1,0 +1,73 @@
+"""Warm start from an earlier plan, shifted and re-timed to a changed scenario.
+
+For replanning after a small change of a start or a goal: the old positions are
+re-timed onto the new knot grid, and each object's path is bent linearly so that it starts
+at the new start and ends at the new goal (``p(s) + (1 - s) dstart + s dgoal``). The old
+commands are re-timed too, so the solver starts near the old optimum.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..errors import InputError
+from ..notation import interleave
+from ..plan import Plan
+from ..scenario import Scenario
+from . import InitialGuess
+
+
+def _retime(values: np.ndarray, n_new: int) -> np.ndarray:
+    old = np.linspace(0.0, 1.0, values.shape[0])
+    new = np.linspace(0.0, 1.0, n_new)
+    flat = values.reshape(values.shape[0], -1)
+    out = np.empty((n_new, flat.shape[1]))
+    for i in range(flat.shape[1]):
+        out[:, i] = np.interp(new, old, flat[:, i])
+    return out.reshape((n_new,) + values.shape[1:])
+
+
+def guess_from_plan(scenario: Scenario, plan: Plan, n_actuators: int) -> InitialGuess:
+    """An initial guess for ``scenario`` from an earlier ``plan``."""
+    t0 = time.perf_counter()
+    m, d = scenario.n_objects, scenario.dim
+    if plan.states.shape[1:] != (m, 2 * d) or plan.commands.shape[1] != n_actuators:
+        raise InputError(
+            "--warm",
+            None,
+            f"the earlier plan has {plan.states.shape[1]} objects and {plan.commands.shape[1]} "
+            f"actuators; this scenario has {m} and {n_actuators}",
+        )
+    p = scenario.plan
+    n = p.n_knots
+    horizon = (
+        p.horizon if p.horizon is not None else min(plan.horizon, p.max_horizon or plan.horizon)
+    )
+    pos = _retime(plan.positions(), n)
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    d_start = scenario.starts() - pos[0]
+    d_goal = scenario.goals() - pos[-1]
+    for j, o in enumerate(scenario.objects):
+        if o.goal_tolerance > 0:  # keep the old end point if it is still inside the disc
+            inside = np.linalg.norm(pos[-1, j] - np.asarray(o.goal)) <= o.goal_tolerance
+            if inside:
+                d_goal[j] = 0.0
+    pos = pos + (1 - s) * d_start[None] + s * d_goal[None]
+    scale = plan.horizon / horizon
+    vel = _retime(plan.velocities(), n) * scale
+    vel[0] = [o.start_velocity for o in scenario.objects]
+    vel[-1] = [o.goal_velocity for o in scenario.objects]
+    commands = _retime(plan.commands, n - 1)
+    forces = _retime(plan.forces, n - 1) * scale**2
+    return InitialGuess(
+        states=interleave(pos, vel),
+        commands=np.clip(
+            commands, scenario.platform.command_bounds[0], scenario.platform.command_bounds[1]
+        ),
+        forces=forces,
+        horizon=float(horizon),
+        init=f"warm:{plan.init or 'plan'}",
+        time=time.perf_counter() - t0,
+    )

@@ -1,0 +1,355 @@
+"""The result of planning: an immutable :class:`Plan`, its JSON file and CSV export.
+
+Array shapes follow :mod:`fieldplan.notation`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .notation import pair_indices, positions_of, velocities_of
+
+FORMAT = "fieldplan.plan/1"
+
+
+class Status(Enum):
+    """How a solve ended."""
+
+    SOLVED = "solved"
+    INFEASIBLE = "infeasible"
+    ITERATION_LIMIT = "iteration limit"
+    TIME_LIMIT = "time limit"
+    INTERRUPTED = "interrupted"
+    FAILED = "failed"
+
+    @property
+    def ok(self) -> bool:
+        """True for a solved plan."""
+        return self is Status.SOLVED
+
+    def describe(self) -> str:
+        """The status in plain words, for the terminal."""
+        return {
+            Status.SOLVED: "solved",
+            Status.INFEASIBLE: "the solver found the problem locally infeasible",
+            Status.ITERATION_LIMIT: "the solver stopped at its iteration limit",
+            Status.TIME_LIMIT: "the solver stopped at its time limit",
+            Status.INTERRUPTED: "the solve was interrupted",
+            Status.FAILED: "the solver failed",
+        }[self]
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """What the solver did.
+
+    Attributes
+    ----------
+    name
+        Solver and method, e.g. ``"ipopt/baseline"``.
+    return_status
+        The solver's own status string.
+    iterations
+        Number of iterations.
+    build_time, init_time, solve_time
+        Wall times, s, of building the problem, computing the initial guess and solving.
+    constraint_violation
+        Largest constraint violation of the returned point (in the solver's scaling).
+    extra
+        Further method-specific figures.
+    """
+
+    name: str
+    return_status: str
+    iterations: int
+    build_time: float
+    init_time: float
+    solve_time: float
+    constraint_violation: float
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def total_time(self) -> float:
+        """Build + initialization + solve, s."""
+        return self.build_time + self.init_time + self.solve_time
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned motion of every object, with the commands that produce it.
+
+    Attributes
+    ----------
+    status
+        How the solve ended; a plan that is not solved is the best iterate.
+    cost
+        ``sum_n v[n]^T v[n]`` (plus ``time_weight * T`` with a free final time).
+    hold
+        ``"force"`` or ``"command"``, how the plan's inputs are held over a step.
+    integrator
+        ``"rk4"`` or ``"euler"``.
+    times
+        ``(N,)`` knot times, s.
+    states
+        ``(N, M, 2D)`` planned states.
+    forces
+        ``(N-1, M, D)`` planned forces, N.
+    commands
+        ``(N-1, A)`` planned actuator commands.
+    actuators
+        ``(A, D)`` actuator positions, m.
+    objects
+        Per object: radius, mass, effective mass.
+    solver
+        Solver statistics.
+    scenario
+        The scenario as read (plain dict).
+    init
+        The initializer used.
+    """
+
+    status: Status
+    cost: float
+    hold: str
+    integrator: str
+    times: np.ndarray
+    states: np.ndarray
+    forces: np.ndarray
+    commands: np.ndarray
+    actuators: np.ndarray
+    objects: tuple[Mapping[str, float], ...]
+    solver: SolverStats
+    scenario: Mapping[str, Any]
+    init: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("times", "states", "forces", "commands", "actuators"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_objects(self) -> int:
+        """``M``."""
+        return int(self.states.shape[1])
+
+    @property
+    def horizon(self) -> float:
+        """``T``, s."""
+        return float(self.times[-1])
+
+    @property
+    def sample_time(self) -> float:
+        """``h``, s."""
+        return float(self.times[1] - self.times[0])
+
+    def positions(self) -> np.ndarray:
+        """``(N, M, D)`` planned positions."""
+        return positions_of(self.states)
+
+    def velocities(self) -> np.ndarray:
+        """``(N, M, D)`` planned velocities."""
+        return velocities_of(self.states)
+
+    def radii(self) -> np.ndarray:
+        """``(M,)`` object radii, m."""
+        return np.array([o["radius"] for o in self.objects])
+
+    def min_clearance(self) -> float:
+        """Smallest surface-to-surface distance between two objects at the knots, m."""
+        p = self.positions()
+        r = self.radii()
+        best = math.inf
+        for k, i in pair_indices(self.n_objects):
+            d = np.linalg.norm(p[:, k] - p[:, i], axis=1) - r[k] - r[i]
+            best = min(best, float(d.min()))
+        return best
+
+    def plot(self, path: str | Path | None = None) -> Any:
+        """Draw the plan (delegates to :func:`fieldplan.plots.plot_plan`)."""
+        from .plots import plot_plan
+
+        return plot_plan(self, path)
+
+    # ---------------------------------------------------------------- files
+
+    def to_dict(self) -> dict[str, Any]:
+        """The plan file's content."""
+        s = self.solver
+        return {
+            "format": FORMAT,
+            "status": self.status.value,
+            "cost": float(self.cost),
+            "hold": self.hold,
+            "integrator": self.integrator,
+            "init": self.init,
+            "times": self.times.tolist(),
+            "states": self.states.tolist(),
+            "forces": self.forces.tolist(),
+            "commands": self.commands.tolist(),
+            "actuators": self.actuators.tolist(),
+            "objects": [dict(o) for o in self.objects],
+            "solver": {
+                "name": s.name,
+                "return_status": s.return_status,
+                "iterations": s.iterations,
+                "build_time": s.build_time,
+                "init_time": s.init_time,
+                "solve_time": s.solve_time,
+                "constraint_violation": s.constraint_violation,
+                "extra": dict(s.extra),
+            },
+            "scenario": dict(self.scenario),
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write the plan as JSON, atomically (temporary file + rename)."""
+        atomic_write_text(path, json.dumps(_finite(self.to_dict()), indent=1))
+
+    def reference_csv(self) -> str:
+        """Every object's reference trajectory at the sample time, as CSV text.
+
+        Columns: ``t, object, x, vx, y, vy[, z, vz], Fx, Fy[, Fz]``; the force of the last
+        knot is empty (there is none).
+        """
+        dim = self.forces.shape[2]
+        axes = "xyz"[:dim]
+        out = io.StringIO()
+        w = csv.writer(out, lineterminator="\n")
+        header = ["t", "object"]
+        for a in axes:
+            header += [a, f"v{a}"]
+        header += [f"F{a}" for a in axes]
+        w.writerow(header)
+        n = len(self.times)
+        for i in range(n):
+            for j in range(self.n_objects):
+                row = [f"{self.times[i]:.6f}", j] + [f"{v:.9g}" for v in self.states[i, j]]
+                if i < n - 1:
+                    row += [f"{v:.9g}" for v in self.forces[i, j]]
+                else:
+                    row += [""] * dim
+                w.writerow(row)
+        return out.getvalue()
+
+    def save_csv(self, path: str | Path) -> None:
+        """Write :meth:`reference_csv` to a file, atomically."""
+        atomic_write_text(path, self.reference_csv())
+
+
+def _finite(obj: Any) -> Any:
+    """Replace non-finite floats by None so that the JSON stays standard."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename,
+    so that an existing file is only ever replaced by a complete new one."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def load_plan(path: str | Path) -> Plan:
+    """Read a plan file.
+
+    Raises
+    ------
+    InputError
+        For a missing file, a file that is not JSON or not a fieldplan plan.
+    """
+    src = str(path)
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(src, None, "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(src, None, f"cannot read file ({exc.__class__.__name__})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(src, None, f"not a valid JSON file: {exc}") from None
+    return plan_from_dict(doc, src)
+
+
+def plan_from_dict(doc: Any, source: str = "<plan>") -> Plan:
+    """Build a :class:`Plan` from the content of a plan file."""
+    if not isinstance(doc, dict):
+        raise InputError(source, None, "not a fieldplan plan (expected a JSON object)")
+    if doc.get("format") != FORMAT:
+        raise InputError(source, "format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
+    try:
+        status = Status(doc["status"])
+        s = doc["solver"]
+        stats = SolverStats(
+            name=s["name"],
+            return_status=s.get("return_status", ""),
+            iterations=int(s["iterations"]),
+            build_time=float(s["build_time"]),
+            init_time=float(s["init_time"]),
+            solve_time=float(s["solve_time"]),
+            constraint_violation=float(
+                s["constraint_violation"] if s["constraint_violation"] is not None else math.nan
+            ),
+            extra=s.get("extra", {}),
+        )
+        plan = Plan(
+            status=status,
+            cost=float(doc["cost"]) if doc["cost"] is not None else math.nan,
+            hold=doc["hold"],
+            integrator=doc.get("integrator", "rk4"),
+            times=np.array(doc["times"], dtype=float),
+            states=np.array(doc["states"], dtype=float),
+            forces=np.array(doc["forces"], dtype=float),
+            commands=np.array(doc["commands"], dtype=float),
+            actuators=np.array(doc["actuators"], dtype=float),
+            objects=tuple(doc["objects"]),
+            solver=stats,
+            scenario=doc["scenario"],
+            init=doc.get("init", ""),
+        )
+    except KeyError as exc:
+        raise InputError(source, str(exc.args[0]), "missing key") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(source, None, f"malformed plan file: {exc}") from None
+    n, m = plan.states.shape[:2]
+    if (
+        plan.times.shape != (n,)
+        or plan.commands.shape[0] != n - 1
+        or plan.forces.shape[:2]
+        != (
+            n - 1,
+            m,
+        )
+    ):
+        raise InputError(source, "states", "array shapes of the plan do not agree")
+    return plan

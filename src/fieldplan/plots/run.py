@@ -1,0 +1,194 @@
+"""Figures and animations of executed runs (:class:`~fieldplan.tracking.run.Run`).
+
+- :func:`plot_run_paths`: planned (dashed) and executed (solid) paths on the platform with its
+  coils, one colour per ball (paper Fig. 7).
+- :func:`plot_run_errors`: position error over time, with the envelope of several runs as a
+  grey band (paper Fig. 5).
+- :func:`plot_run`: both side by side, optionally saved.
+- :func:`animate_run`: the balls moving over the coil grid, each coil shaded by its command,
+  planned paths faint behind; GIF (matplotlib's PillowWriter) or MP4 (where ffmpeg exists).
+
+Only :class:`matplotlib.figure.Figure` is used (headless). The plots read runs, never change them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from .common import draw_objects, draw_platform, object_colors, workspace_of
+
+_ENVELOPE = "0.75"
+
+
+def _workspace(run: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    return workspace_of(run.scenario, run.actuators)
+
+
+def _bounds(run: Any) -> tuple[float, float]:
+    try:
+        lo, hi = run.scenario["platform"]["command_bounds"]
+        return float(lo), float(hi)
+    except (KeyError, TypeError, ValueError):
+        return 0.0, 1.0
+
+
+def _executed(run: Any) -> np.ndarray:
+    """``(N, M, D)`` executed positions: the true state, or the camera where it is unknown."""
+    act = np.asarray(run.actual)[..., 0::2]
+    return act if np.all(np.isfinite(act)) else np.asarray(run.measured)
+
+
+def plot_run_paths(run: Any, ax: Axes | None = None) -> Axes:
+    """Planned (dashed) vs executed (solid) paths over the platform, one colour per ball."""
+    if ax is None:
+        ax = Figure(figsize=(6.0, 6.0), layout="constrained").add_subplot()
+    draw_platform(ax, run.actuators, _workspace(run), command_bounds=_bounds(run))
+    ref = np.asarray(run.reference)[..., 0::2]
+    exe = _executed(run)
+    colors = object_colors(run.n_objects)
+    for j in range(run.n_objects):
+        ax.plot(ref[:, j, 0], ref[:, j, 1], "--", color=colors[j], lw=1.2, zorder=2)
+        ax.plot(exe[:, j, 0], exe[:, j, 1], "-", color=colors[j], lw=1.8, zorder=3)
+        ax.plot(*ref[0, j, :2], "o", ms=3, mfc="white", mec=colors[j], zorder=5)
+    draw_objects(ax, exe[-1], run.radii, colors, alpha=0.85)
+    ax.plot([], [], "k--", lw=1.2, label="planned")
+    ax.plot([], [], "k-", lw=1.8, label="executed")
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.set_title(f"planned vs executed, mean NRMSE {100 * float(np.mean(run.nrmse)):.2f} %")
+    return ax
+
+
+def plot_run_errors(run: Any, ax: Axes | None = None) -> Axes:
+    """Position error (mm) over time per ball; several runs add a grey min-max envelope."""
+    if ax is None:
+        ax = Figure(figsize=(7.0, 4.0), layout="constrained").add_subplot()
+    t = np.asarray(run.times)
+    err = run.errors()
+    colors = object_colors(run.n_objects)
+    ens = run.ensemble
+    if ens is not None:
+        for j in range(run.n_objects):
+            ax.fill_between(
+                t,
+                1e3 * ens.error_low[:, j],
+                1e3 * ens.error_high[:, j],
+                color=_ENVELOPE,
+                alpha=0.5,
+                lw=0,
+                zorder=1,
+            )
+        ax.fill_between(
+            [], [], [], color=_ENVELOPE, alpha=0.5, lw=0, label=f"envelope of {ens.runs} runs"
+        )
+    for j in range(run.n_objects):
+        ax.plot(
+            t,
+            1e3 * err[:, j],
+            color=colors[j],
+            lw=1.4,
+            zorder=3,
+            label=f"ball {j}" if run.n_objects <= 8 else None,
+        )
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [mm]")
+    ax.set_xlim(t[0], t[-1])
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="upper left")
+    ax.set_title("tracking error |p - p*|")
+    return ax
+
+
+def plot_run(run: Any, path: str | Path | None = None) -> Figure:
+    """Paths and errors side by side; written to ``path`` when given."""
+    fig = Figure(figsize=(12.0, 5.6), layout="constrained")
+    a, b = fig.subplots(1, 2, width_ratios=[1.0, 1.15])
+    plot_run_paths(run, a)
+    plot_run_errors(run, b)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def mp4_available() -> bool:
+    """True when matplotlib can write MP4 (ffmpeg is installed)."""
+    from matplotlib import animation
+
+    return bool(animation.writers.is_available("ffmpeg"))
+
+
+def animate_run(
+    run: Any,
+    path: str | Path,
+    fps: float = 25.0,
+    dpi: float = 72.0,
+    size: float = 4.0,
+) -> int:
+    """Write an animation of the run; returns the number of frames.
+
+    The run's samples (100 per second at ``Ts = 10 ms``) are subsampled to about ``fps``
+    frames per second, so a GIF of a 2 s run has ~50 frames of ``size * dpi`` pixels.
+    ``.gif`` is written with PillowWriter, ``.mp4`` with ffmpeg (ValueError when missing).
+    """
+    from matplotlib import animation
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"animation must be .gif or .mp4, not {suffix!r}")
+    if suffix == ".mp4" and not mp4_available():
+        raise ValueError("MP4 needs ffmpeg, which is not installed; write a .gif")
+    times = np.asarray(run.times)
+    ts = float(times[1] - times[0]) if len(times) > 1 else 1.0
+    step = max(1, int(round(1.0 / (fps * ts))))
+    frames = list(range(0, len(times), step))
+    if frames[-1] != len(times) - 1:
+        frames.append(len(times) - 1)
+
+    fig = Figure(figsize=(size, size), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    plat = draw_platform(
+        ax,
+        run.actuators,
+        _workspace(run),
+        command_bounds=_bounds(run),
+        commands=np.asarray(run.commands)[0],
+    )
+    coils = plat.coils if hasattr(plat, "coils") else plat[1]
+    ref = np.asarray(run.reference)[..., 0::2]
+    exe = _executed(run)
+    colors = object_colors(run.n_objects)
+    for j in range(run.n_objects):
+        ax.plot(ref[:, j, 0], ref[:, j, 1], "--", color=colors[j], lw=0.8, alpha=0.35, zorder=2)
+    trails = [
+        ax.plot([], [], "-", color=colors[j], lw=1.2, zorder=3)[0] for j in range(run.n_objects)
+    ]
+    balls = draw_objects(ax, exe[0], run.radii, colors)
+    label = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=9)
+    cmds = np.asarray(run.commands)
+
+    def update(k: int) -> list[Any]:
+        coils.set_array(cmds[min(k, len(cmds) - 1)])
+        for j, c in enumerate(balls):
+            c.set_center((float(exe[k, j, 0]), float(exe[k, j, 1])))
+            trails[j].set_data(exe[: k + 1, j, 0], exe[: k + 1, j, 1])
+        label.set_text(f"t = {times[k]:.2f} s")
+        return [coils, *balls, *trails, label]
+
+    fig.canvas.draw()  # lay the figure out once, then keep that layout for every frame
+    fig.set_layout_engine("none")
+    anim = animation.FuncAnimation(fig, update, frames=frames, blit=False)
+    fps_out = 1.0 / (step * ts)
+    if suffix == ".gif":
+        writer: Any = animation.PillowWriter(fps=fps_out)
+    else:
+        writer = animation.FFMpegWriter(fps=fps_out)
+    anim.save(str(path), writer=writer, dpi=dpi)
+    return len(frames)

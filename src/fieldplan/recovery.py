@@ -1,0 +1,138 @@
+"""Automatic, visible recovery from a failed solve.
+
+When a solve does not end solved, :func:`plan_with_recovery` retries with other strategies,
+in this order, and stops at the first that gives a solved plan:
+
+1. ``rrt-seed``: another RRT seed (when the RRT initializer was used);
+2. ``other-init``: the other initializer (linear <-> rrt);
+3. ``longer-horizon``: a 1.5 x longer ``max_horizon`` (only with a free final time);
+4. ``relaxed-margin``: half the safety margin, then the full margin again, warm-started from
+   the relaxed solution (the relaxed plan itself is never returned).
+
+Every attempt is logged through ``log`` and recorded in the plan's solver statistics
+(``solver.extra["attempts"]``). A user interrupt stops the retries.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+from .initializers import InitialGuess
+from .model import build_model
+from .plan import Plan, SolverStats, Status
+from .scenario import Scenario
+from .solve import Progress, plan_scenario
+
+
+def _attempt_record(name: str, plan: Plan) -> dict[str, Any]:
+    return {
+        "strategy": name,
+        "status": plan.status.value,
+        "cost": plan.cost,
+        "iterations": plan.solver.iterations,
+        "time": plan.solver.total_time,
+    }
+
+
+def _better(a: Plan | None, b: Plan) -> bool:
+    """Whether ``b`` is a better best-iterate than ``a`` (solved first, then violation)."""
+    if a is None:
+        return True
+    if b.status.ok != a.status.ok:
+        return b.status.ok
+    return b.solver.constraint_violation < a.solver.constraint_violation
+
+
+def plan_with_recovery(
+    scenario: Scenario,
+    *,
+    retry: bool = True,
+    guess: InitialGuess | None = None,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> Plan:
+    """Plan, and on failure retry with the strategies of the module docstring."""
+    say = log or (lambda _msg: None)
+    attempts: list[dict[str, Any]] = []
+    plan = plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop)
+    first_name = f"as configured ({plan.init})"
+    attempts.append(_attempt_record(first_name, plan))
+    best = plan
+    if plan.status.ok or not retry or plan.status is Status.INTERRUPTED:
+        return _with_attempts(best, attempts, first_name if plan.status.ok else None)
+    say(f"attempt 1 ({first_name}): {plan.status.value}; trying other strategies")
+    p = scenario.plan
+    model = build_model(scenario)
+
+    def strategies() -> list[tuple[str, Callable[[], Plan]]]:
+        out: list[tuple[str, Callable[[], Plan]]] = []
+        if p.init == "rrt":
+            out.append(
+                (
+                    "rrt-seed",
+                    lambda: plan_scenario(
+                        scenario, seed=p.seed + 1000, progress=progress, should_stop=should_stop
+                    ),
+                )
+            )
+        other = "linear" if p.init == "rrt" else "rrt"
+        out.append(
+            (
+                "other-init",
+                lambda: plan_scenario(
+                    scenario, init=other, progress=progress, should_stop=should_stop
+                ),
+            )
+        )
+        if p.free_time and p.max_horizon is not None:
+            longer = scenario.with_plan(max_horizon=p.max_horizon * 1.5)
+            out.append(
+                (
+                    "longer-horizon",
+                    lambda: plan_scenario(longer, progress=progress, should_stop=should_stop),
+                )
+            )
+        if p.safety_margin > 0 and scenario.n_objects > 1:
+            out.append(("relaxed-margin", relaxed))
+        return out
+
+    def relaxed() -> Plan:
+        loose = scenario.with_plan(safety_margin=p.safety_margin / 2)
+        first = plan_scenario(loose, progress=progress, should_stop=should_stop)
+        if not first.status.ok:
+            return first
+        from .initializers.warm import guess_from_plan
+
+        warm = guess_from_plan(scenario, first, model.actuators.count)
+        return plan_scenario(scenario, guess=warm, progress=progress, should_stop=should_stop)
+
+    for k, (name, run) in enumerate(strategies(), start=2):
+        if should_stop is not None and should_stop():
+            break
+        try:
+            cand = run()
+        except RuntimeError as exc:  # e.g. the RRT finds no path
+            say(f"attempt {k} ({name}): could not start: {exc}")
+            attempts.append({"strategy": name, "status": "error", "error": str(exc)})
+            continue
+        attempts.append(_attempt_record(name, cand))
+        say(
+            f"attempt {k} ({name}): {cand.status.value}, cost {cand.cost:.4g}, "
+            f"{cand.solver.iterations} iterations"
+        )
+        if _better(best, cand):
+            best = cand
+        if cand.status.ok:
+            return _with_attempts(best, attempts, name)
+    return _with_attempts(best, attempts, None)
+
+
+def _with_attempts(plan: Plan, attempts: list[dict[str, Any]], winner: str | None) -> Plan:
+    extra = dict(plan.solver.extra)
+    extra["attempts"] = attempts
+    extra["recovered_by"] = winner
+    stats: SolverStats = replace(plan.solver, extra=extra)
+    return replace(plan, solver=stats)

@@ -1,0 +1,746 @@
+"""Scenario: what is to be planned, read from a TOML file and validated.
+
+A :class:`Scenario` is a frozen description of the platform, the field, the objects and the
+planning settings. It knows nothing about models, solvers or plots; those read it.
+
+Every problem found in a scenario raises :class:`~fieldplan.errors.InputError` naming the
+file, the key (``objects[2].radius``) and the problem in one line.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+#: Defaults of the ``magman`` preset, see ``shared/reference/magman-parameters.md``.
+MAGMAN = {
+    "platform": {
+        "grid": [8, 8],
+        "pitch": 0.025,
+        "origin": [0.0, 0.0],
+        "workspace": [[-0.0125, -0.0125], [0.1875, 0.1875]],
+        "command_bounds": [0.0, 1.0],
+    },
+    "field": {"model": "monopole", "c": 2.07525e-10, "b": 0.0166},
+    "objects": {"radius": 0.005, "mass": 0.00419, "rolling": True},
+}
+
+PRESETS = {"magman": MAGMAN}
+INTEGRATORS = ("rk4", "euler")
+HOLDS = ("force", "command")
+INITS = ("rrt", "linear")
+METHODS = ("fast", "baseline")
+#: Largest number of knots and of actuators along one axis a scenario may ask for.
+MAX_KNOTS = 100_000
+MAX_GRID = 1000
+
+
+@dataclass(frozen=True)
+class PlatformSpec:
+    """The actuator array and the workspace.
+
+    Attributes
+    ----------
+    grid
+        Number of actuators along x and along y; actuator ``(i, j)`` sits at
+        ``origin + (i * pitch, j * pitch)``.
+    pitch
+        Actuator spacing, m.
+    origin
+        Position of actuator ``(0, 0)``, m.
+    workspace_lower, workspace_upper
+        Corners of the workspace rectangle (box in 3D), m. Object *centers* are kept
+        at least one radius inside it, so the whole object stays on the platform.
+    command_bounds
+        Lower and upper bound of every actuator command.
+    preset
+        Name of the preset that filled the defaults, if any.
+    """
+
+    grid: tuple[int, int]
+    pitch: float
+    origin: tuple[float, ...]
+    workspace_lower: tuple[float, ...]
+    workspace_upper: tuple[float, ...]
+    command_bounds: tuple[float, float] = (0.0, 1.0)
+    preset: str | None = None
+
+    @property
+    def dim(self) -> int:
+        """Workspace dimension ``D``."""
+        return len(self.workspace_lower)
+
+    @property
+    def size(self) -> float:
+        """Larger side of the workspace, m (normalizes the NRMSE)."""
+        return float(max(np.subtract(self.workspace_upper, self.workspace_lower)))
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """The force-field model and its default constants.
+
+    Attributes
+    ----------
+    model
+        Name of the field model, ``"monopole"`` for the Magman model of paper eq. (19).
+    c
+        Field strength constant, N m^5 per unit command (monopole model).
+    b
+        Height-like length constant of the monopole model, m.
+    """
+
+    model: str
+    c: float
+    b: float
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One manipulated object.
+
+    Attributes
+    ----------
+    radius, mass
+        m, kg.
+    start, goal
+        Center positions, m.
+    start_velocity, goal_velocity
+        m/s, zero by default.
+    goal_tolerance
+        Radius of the goal disc, m; 0 means the goal is a point.
+    c, b
+        Field constants for this object (default: those of the field).
+    rolling
+        A rolling ball has effective mass ``7/5 m`` (paper eq. 16); otherwise ``m``.
+    """
+
+    radius: float
+    mass: float
+    start: tuple[float, ...]
+    goal: tuple[float, ...]
+    start_velocity: tuple[float, ...]
+    goal_velocity: tuple[float, ...]
+    goal_tolerance: float
+    c: float
+    b: float
+    rolling: bool = True
+
+    @property
+    def effective_mass(self) -> float:
+        """``7/5 m`` for a rolling ball, ``m`` otherwise (paper eq. 16)."""
+        return 1.4 * self.mass if self.rolling else self.mass
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """How to plan.
+
+    Attributes
+    ----------
+    horizon
+        Control horizon ``T`` in s, or ``None`` for a free final time.
+    sample_time
+        ``h = Ts``, s. With a fixed horizon ``N = floor(T/h) + 1``.
+    knots
+        Number of knots ``N`` with a free final time (then ``h = T / (N - 1)``).
+    max_horizon
+        Upper bound of a free final time, s.
+    time_weight
+        Weight of ``T`` added to the cost with a free final time. The effort
+        ``sum v^T v`` alone decreases as ``T`` grows (slower motions need less force), so
+        without this weight the optimum runs away to ``max_horizon``.
+    integrator
+        ``"rk4"`` (paper eq. 12) or ``"euler"``.
+    hold
+        ``"force"``: the force ``u[n] = F(x[n], v[n])`` is held over a step (the paper);
+        ``"command"``: the command is held and the force is re-evaluated inside the
+        integrator stages (closer to the real platform).
+    safety_margin
+        ``r_eps`` of paper eq. (24), m.
+    init
+        ``"rrt"`` or ``"linear"`` initialization (Algorithm 1).
+    seed
+        Seed of every random choice (RRT).
+    method
+        ``"fast"`` (default) or ``"baseline"`` (eq. 14 as written).
+    max_iter
+        Iteration limit of the solver.
+    time_limit
+        Wall-time limit of the solver, s (``None``: none).
+    tolerance
+        Convergence tolerance of the solver.
+    """
+
+    horizon: float | None
+    sample_time: float = 0.01
+    knots: int | None = None
+    max_horizon: float | None = None
+    time_weight: float = 0.0
+    integrator: str = "rk4"
+    hold: str = "force"
+    safety_margin: float = 0.002
+    init: str = "rrt"
+    seed: int = 0
+    method: str = "fast"
+    max_iter: int = 3000
+    time_limit: float | None = None
+    tolerance: float = 1e-8
+
+    @property
+    def free_time(self) -> bool:
+        """True when the final time is an optimization variable."""
+        return self.horizon is None
+
+    @property
+    def n_knots(self) -> int:
+        """Number of knots ``N``."""
+        if self.horizon is None:
+            assert self.knots is not None
+            return self.knots
+        # floor(T/h) + 1 with a guard against 2.0/0.01 = 199.99999999999997
+        return int(math.floor(self.horizon / self.sample_time + 1e-9)) + 1
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete planning problem.
+
+    Attributes
+    ----------
+    name
+        Short name of the scenario.
+    platform, field, objects, plan
+        See :class:`PlatformSpec`, :class:`FieldSpec`, :class:`ObjectSpec`,
+        :class:`PlanSettings`.
+    source
+        The file the scenario was read from (for messages).
+    raw
+        The document as read (a plain dict), stored in plan files.
+    """
+
+    name: str
+    platform: PlatformSpec
+    field: FieldSpec
+    objects: tuple[ObjectSpec, ...]
+    plan: PlanSettings
+    source: str = "<scenario>"
+    raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def dim(self) -> int:
+        """Workspace dimension ``D``."""
+        return self.platform.dim
+
+    @property
+    def n_objects(self) -> int:
+        """Number of objects ``M``."""
+        return len(self.objects)
+
+    def radii(self) -> np.ndarray:
+        """Radii ``(M,)``."""
+        return np.array([o.radius for o in self.objects])
+
+    def starts(self) -> np.ndarray:
+        """Start positions ``(M, D)``."""
+        return np.array([o.start for o in self.objects], dtype=float)
+
+    def goals(self) -> np.ndarray:
+        """Goal positions ``(M, D)``."""
+        return np.array([o.goal for o in self.objects], dtype=float)
+
+    def center_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-object bounds of the center ``(M, D)``: the workspace shrunk by the radius."""
+        r = self.radii()[:, None]
+        lo = np.asarray(self.platform.workspace_lower)[None, :] + r
+        hi = np.asarray(self.platform.workspace_upper)[None, :] - r
+        return lo, hi
+
+    def with_plan(self, **changes: Any) -> Scenario:
+        """Return a copy with some planning settings changed (validated)."""
+        new = replace(self, plan=replace(self.plan, **changes))
+        _validate_plan(new.plan, new.source)
+        return new
+
+    def to_dict(self) -> dict[str, Any]:
+        """The validated scenario as a plain dict (what plan files store)."""
+        plan = asdict(self.plan)
+        plan["horizon"] = "free" if self.plan.horizon is None else self.plan.horizon
+        out: dict[str, Any] = {
+            "name": self.name,
+            "platform": {
+                "grid": list(self.platform.grid),
+                "pitch": self.platform.pitch,
+                "origin": list(self.platform.origin),
+                "workspace": [
+                    list(self.platform.workspace_lower),
+                    list(self.platform.workspace_upper),
+                ],
+                "command_bounds": list(self.platform.command_bounds),
+            },
+            "field": asdict(self.field),
+            "objects": [
+                {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(o).items()}
+                for o in self.objects
+            ],
+            "plan": {k: v for k, v in plan.items() if v is not None},
+        }
+        if self.platform.preset is not None:
+            out["platform"]["preset"] = self.platform.preset
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    InputError
+        For a missing file, a file that is not TOML, or any invalid content.
+    """
+    path = Path(path)
+    src = str(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise InputError(src, None, "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(src, None, f"cannot read file ({exc.__class__.__name__})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(src, None, f"not a valid TOML file: {exc}") from None
+    return scenario_from_dict(doc, source=src)
+
+
+def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a scenario given as a dict (the parsed TOML document)."""
+    r = _Reader(source)
+    if not isinstance(doc, Mapping):
+        raise InputError(source, None, "the scenario must be a table")
+    r.known(doc, "", {"name", "platform", "field", "objects", "plan"})
+    name = r.get(doc, "name", str, default=Path(source).stem or "scenario")
+
+    platform_doc = r.table(doc, "platform", required=True)
+    preset_name = r.get(platform_doc, "platform.preset", str, default=None)
+    preset: Mapping[str, Any] = {}
+    if preset_name is not None:
+        if preset_name not in PRESETS:
+            raise InputError(
+                source, "platform.preset", f"unknown preset {preset_name!r} (known: magman)"
+            )
+        preset = PRESETS[preset_name]
+    platform = _read_platform(r, platform_doc, preset.get("platform", {}), preset_name)
+
+    field_doc = r.table(doc, "field", required=not preset)
+    field_spec = _read_field(r, field_doc, preset.get("field", {}))
+
+    objects_doc = doc.get("objects")
+    if objects_doc is None:
+        raise InputError(source, "objects", "no objects: add at least one [[objects]] table")
+    if not isinstance(objects_doc, list) or not all(isinstance(o, Mapping) for o in objects_doc):
+        raise InputError(source, "objects", "must be an array of tables ([[objects]])")
+    if not objects_doc:
+        raise InputError(source, "objects", "no objects: add at least one [[objects]] table")
+    obj_defaults = preset.get("objects", {})
+    objects = tuple(
+        _read_object(r, o, i, platform.dim, field_spec, obj_defaults)
+        for i, o in enumerate(objects_doc)
+    )
+
+    plan_doc = r.table(doc, "plan", required=True)
+    plan = _read_plan(r, plan_doc)
+
+    scenario = Scenario(
+        name=name,
+        platform=platform,
+        field=field_spec,
+        objects=objects,
+        plan=plan,
+        source=source,
+        raw=dict(doc),
+    )
+    _validate_geometry(scenario)
+    return scenario
+
+
+class _Reader:
+    """Typed access to a parsed TOML document with one-line errors."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str | None, problem: str) -> InputError:
+        return InputError(self.source, key, problem)
+
+    def known(self, table: Mapping[str, Any], prefix: str, allowed: set[str]) -> None:
+        for key in table:
+            if key not in allowed:
+                shown = key if key.isprintable() else repr(key)
+                full = f"{prefix}.{shown}" if prefix else shown
+                raise self.fail(full, f"unknown key (allowed here: {', '.join(sorted(allowed))})")
+
+    def table(self, doc: Mapping[str, Any], key: str, required: bool) -> Mapping[str, Any]:
+        if key not in doc:
+            if required:
+                raise self.fail(key, f"missing table [{key}]")
+            return {}
+        value = doc[key]
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"must be a table [{key}], not {_kind(value)}")
+        return value
+
+    def get(
+        self,
+        table: Mapping[str, Any],
+        key: str,
+        kind: type | tuple[type, ...],
+        *,
+        default: Any = ...,
+        fallback: Mapping[str, Any] | None = None,
+    ) -> Any:
+        short = key.rsplit(".", 1)[-1]
+        if short in table:
+            value = table[short]
+        elif fallback is not None and short in fallback:
+            value = fallback[short]
+        elif default is ...:
+            raise self.fail(key, "missing key")
+        else:
+            return default
+        return self.check_type(key, value, kind)
+
+    def check_type(self, key: str, value: Any, kind: type | tuple[type, ...]) -> Any:
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise self.fail(key, f"must be a number, not {_kind(value)}")
+            try:
+                value = float(value)
+            except OverflowError:
+                raise self.fail(key, "is too large a number") from None
+            if not math.isfinite(value) or abs(value) > 1e100:
+                raise self.fail(key, "must be a finite number")
+            return value
+        if kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self.fail(key, f"must be an integer, not {_kind(value)}")
+            if abs(value) > 10**9:
+                raise self.fail(key, f"is too large ({value:.3g})")
+            return value
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise self.fail(key, f"must be true or false, not {_kind(value)}")
+            return value
+        if kind is str:
+            if not isinstance(value, str):
+                raise self.fail(key, f"must be a string, not {_kind(value)}")
+            return value
+        return value
+
+    def vector(
+        self,
+        table: Mapping[str, Any],
+        key: str,
+        length: int | Sequence[int],
+        *,
+        default: Any = ...,
+        fallback: Mapping[str, Any] | None = None,
+        kind: type = float,
+    ) -> tuple[Any, ...]:
+        value = self.get(table, key, object, default=default, fallback=fallback)
+        if value is default and default is not ...:
+            return default
+        lengths = (length,) if isinstance(length, int) else tuple(length)
+        if not isinstance(value, list) or len(value) not in lengths:
+            want = " or ".join(str(n) for n in lengths)
+            raise self.fail(key, f"must be a list of {want} numbers, not {_kind(value)}")
+        return tuple(self.check_type(f"{key}[{i}]", v, kind) for i, v in enumerate(value))
+
+    def positive(self, key: str, value: float) -> float:
+        if not value > 0:
+            raise self.fail(key, f"must be positive, got {value:g}")
+        return value
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int):
+        return "an integer"
+    if isinstance(value, float):
+        return "a number"
+    if isinstance(value, str):
+        return f"the string {value!r}"
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, Mapping):
+        return "a table"
+    return type(value).__name__
+
+
+def _read_platform(
+    r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any], preset: str | None
+) -> PlatformSpec:
+    r.known(doc, "platform", {"preset", "grid", "pitch", "origin", "workspace", "command_bounds"})
+    grid = r.vector(doc, "platform.grid", 2, fallback=defaults, kind=int)
+    for i, n in enumerate(grid):
+        if not 1 <= n <= MAX_GRID:
+            raise r.fail(f"platform.grid[{i}]", f"must be between 1 and {MAX_GRID}, got {n}")
+    pitch = r.positive("platform.pitch", r.get(doc, "platform.pitch", float, fallback=defaults))
+    origin = r.vector(doc, "platform.origin", (2, 3), default=None, fallback=defaults)
+    dim_hint = len(origin) if origin is not None else None
+    ws = r.get(doc, "platform.workspace", object, default=None, fallback=defaults)
+    if ws is None:
+        o = origin if origin is not None else (0.0, 0.0)
+        lo = tuple(o[k] - pitch / 2 for k in range(2))
+        hi = tuple(o[k] + (grid[k] - 0.5) * pitch for k in range(2))
+        if len(o) == 3:
+            raise r.fail("platform.workspace", "missing key (required in 3D)")
+    else:
+        if (
+            not isinstance(ws, list)
+            or len(ws) != 2
+            or not all(isinstance(c, list) and len(c) in (2, 3) for c in ws)
+            or len(ws[0]) != len(ws[1])
+        ):
+            raise r.fail(
+                "platform.workspace", "must be [[xmin, ymin], [xmax, ymax]] (or with z in 3D)"
+            )
+        lo = tuple(
+            r.check_type(f"platform.workspace[0][{i}]", v, float) for i, v in enumerate(ws[0])
+        )
+        hi = tuple(
+            r.check_type(f"platform.workspace[1][{i}]", v, float) for i, v in enumerate(ws[1])
+        )
+        for i in range(len(lo)):
+            if not hi[i] > lo[i]:
+                raise r.fail(
+                    "platform.workspace", f"upper corner must exceed lower corner along axis {i}"
+                )
+    dim = len(lo)
+    if origin is None:
+        origin = (0.0,) * dim
+    if dim_hint is not None and dim_hint != dim:
+        raise r.fail("platform.origin", f"must have {dim} components like the workspace")
+    bounds = r.vector(doc, "platform.command_bounds", 2, default=(0.0, 1.0), fallback=defaults)
+    if not bounds[1] > bounds[0]:
+        raise r.fail(
+            "platform.command_bounds",
+            f"lower bound {bounds[0]:g} must be below upper bound {bounds[1]:g}",
+        )
+    return PlatformSpec(
+        grid=(int(grid[0]), int(grid[1])),
+        pitch=pitch,
+        origin=tuple(origin),
+        workspace_lower=lo,
+        workspace_upper=hi,
+        command_bounds=(bounds[0], bounds[1]),
+        preset=preset,
+    )
+
+
+def _read_field(r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any]) -> FieldSpec:
+    r.known(doc, "field", {"model", "c", "b"})
+    model = r.get(doc, "field.model", str, fallback=defaults)
+    if model != "monopole":
+        raise r.fail("field.model", f"unknown field model {model!r} (known: monopole)")
+    c = r.positive("field.c", r.get(doc, "field.c", float, fallback=defaults))
+    b = r.positive("field.b", r.get(doc, "field.b", float, fallback=defaults))
+    return FieldSpec(model=model, c=c, b=b)
+
+
+_OBJECT_KEYS = {
+    "radius",
+    "mass",
+    "start",
+    "goal",
+    "start_velocity",
+    "goal_velocity",
+    "goal_tolerance",
+    "c",
+    "b",
+    "rolling",
+    "name",
+}
+
+
+def _read_object(
+    r: _Reader,
+    doc: Mapping[str, Any],
+    index: int,
+    dim: int,
+    field_spec: FieldSpec,
+    defaults: Mapping[str, Any],
+) -> ObjectSpec:
+    p = f"objects[{index}]"
+    r.known(doc, p, _OBJECT_KEYS)
+    radius = r.positive(f"{p}.radius", r.get(doc, f"{p}.radius", float, fallback=defaults))
+    mass = r.positive(f"{p}.mass", r.get(doc, f"{p}.mass", float, fallback=defaults))
+    start = r.vector(doc, f"{p}.start", dim)
+    goal = r.vector(doc, f"{p}.goal", dim)
+    zero = (0.0,) * dim
+    v0 = r.vector(doc, f"{p}.start_velocity", dim, default=zero)
+    vg = r.vector(doc, f"{p}.goal_velocity", dim, default=zero)
+    tol = r.get(doc, f"{p}.goal_tolerance", float, default=0.0)
+    if tol < 0:
+        raise r.fail(f"{p}.goal_tolerance", f"must not be negative, got {tol:g}")
+    c = r.positive(f"{p}.c", r.get(doc, f"{p}.c", float, default=field_spec.c))
+    b = r.positive(f"{p}.b", r.get(doc, f"{p}.b", float, default=field_spec.b))
+    rolling = r.get(doc, f"{p}.rolling", bool, fallback=defaults, default=True)
+    return ObjectSpec(
+        radius=radius,
+        mass=mass,
+        start=start,
+        goal=goal,
+        start_velocity=v0,
+        goal_velocity=vg,
+        goal_tolerance=tol,
+        c=c,
+        b=b,
+        rolling=rolling,
+    )
+
+
+_PLAN_KEYS = {
+    "horizon",
+    "sample_time",
+    "knots",
+    "max_horizon",
+    "time_weight",
+    "integrator",
+    "hold",
+    "safety_margin",
+    "init",
+    "seed",
+    "method",
+    "max_iter",
+    "time_limit",
+    "tolerance",
+}
+
+
+def _read_plan(r: _Reader, doc: Mapping[str, Any]) -> PlanSettings:
+    r.known(doc, "plan", _PLAN_KEYS)
+    horizon_raw = r.get(doc, "plan.horizon", object)
+    if horizon_raw == "free":
+        horizon = None
+    else:
+        if isinstance(horizon_raw, str):
+            raise r.fail(
+                "plan.horizon", f'must be a number of seconds or "free", not {horizon_raw!r}'
+            )
+        horizon = r.positive("plan.horizon", r.check_type("plan.horizon", horizon_raw, float))
+    settings = PlanSettings(
+        horizon=horizon,
+        sample_time=r.get(doc, "plan.sample_time", float, default=0.01),
+        knots=r.get(doc, "plan.knots", int, default=None),
+        max_horizon=r.get(doc, "plan.max_horizon", float, default=None),
+        time_weight=r.get(doc, "plan.time_weight", float, default=0.0),
+        integrator=r.get(doc, "plan.integrator", str, default="rk4"),
+        hold=r.get(doc, "plan.hold", str, default="force"),
+        safety_margin=r.get(doc, "plan.safety_margin", float, default=0.002),
+        init=r.get(doc, "plan.init", str, default="rrt"),
+        seed=r.get(doc, "plan.seed", int, default=0),
+        method=r.get(doc, "plan.method", str, default="fast"),
+        max_iter=r.get(doc, "plan.max_iter", int, default=3000),
+        time_limit=r.get(doc, "plan.time_limit", float, default=None),
+        tolerance=r.get(doc, "plan.tolerance", float, default=1e-8),
+    )
+    _validate_plan(settings, r.source)
+    return settings
+
+
+def _validate_plan(p: PlanSettings, source: str) -> None:
+    def fail(key: str, problem: str) -> InputError:
+        return InputError(source, f"plan.{key}", problem)
+
+    if not p.sample_time > 0:
+        raise fail("sample_time", f"must be positive, got {p.sample_time:g}")
+    if p.horizon is not None:
+        if not p.horizon > 0:
+            raise fail("horizon", f"must be positive, got {p.horizon:g}")
+        if p.horizon < p.sample_time:
+            raise fail("horizon", f"{p.horizon:g} s is shorter than one sample time")
+        if p.horizon / p.sample_time > MAX_KNOTS:
+            raise fail(
+                "horizon",
+                f"{p.horizon:g} s at a sample time of {p.sample_time:g} s "
+                f"gives more than {MAX_KNOTS} knots",
+            )
+        for key in ("knots", "max_horizon"):
+            if getattr(p, key) is not None:
+                raise fail(key, 'only used with horizon = "free"')
+    else:
+        if p.knots is None:
+            raise fail("knots", 'missing key (required with horizon = "free")')
+        if p.knots < 3:
+            raise fail("knots", f"must be at least 3, got {p.knots}")
+        if p.knots > MAX_KNOTS:
+            raise fail("knots", f"must be at most {MAX_KNOTS}, got {p.knots}")
+        if p.max_horizon is None:
+            raise fail("max_horizon", 'missing key (required with horizon = "free")')
+        if not p.max_horizon > 0:
+            raise fail("max_horizon", f"must be positive, got {p.max_horizon:g}")
+    if p.time_weight < 0:
+        raise fail("time_weight", f"must not be negative, got {p.time_weight:g}")
+    for key, allowed in (
+        ("integrator", INTEGRATORS),
+        ("hold", HOLDS),
+        ("init", INITS),
+        ("method", METHODS),
+    ):
+        if getattr(p, key) not in allowed:
+            raise fail(key, f"must be one of {', '.join(allowed)}, not {getattr(p, key)!r}")
+    if p.safety_margin < 0:
+        raise fail("safety_margin", f"must not be negative, got {p.safety_margin:g}")
+    if p.max_iter < 1:
+        raise fail("max_iter", f"must be at least 1, got {p.max_iter}")
+    if p.time_limit is not None and not p.time_limit > 0:
+        raise fail("time_limit", f"must be positive, got {p.time_limit:g}")
+    if not p.tolerance > 0:
+        raise fail("tolerance", f"must be positive, got {p.tolerance:g}")
+
+
+def _validate_geometry(s: Scenario) -> None:
+    lo, hi = s.center_bounds()
+    margin = s.plan.safety_margin
+    for j, o in enumerate(s.objects):
+        if np.any(lo[j] > hi[j]):
+            raise InputError(
+                s.source, f"objects[{j}].radius", "object is larger than the workspace"
+            )
+        for key in ("start", "goal"):
+            p = np.asarray(getattr(o, key))
+            if np.any(p < lo[j] - 1e-12) or np.any(p > hi[j] + 1e-12):
+                raise InputError(
+                    s.source,
+                    f"objects[{j}].{key}",
+                    f"{list(p)} is outside the workspace (the center must stay one radius, "
+                    f"{o.radius:g} m, inside {list(s.platform.workspace_lower)}.."
+                    f"{list(s.platform.workspace_upper)})",
+                )
+    for key in ("start", "goal"):
+        pts = np.array([getattr(o, key) for o in s.objects])
+        for k in range(len(pts)):
+            for i in range(k):
+                need = s.objects[k].radius + s.objects[i].radius + margin
+                d = float(np.linalg.norm(pts[k] - pts[i]))
+                if d < need - 1e-12:
+                    raise InputError(
+                        s.source,
+                        f"objects[{k}].{key}",
+                        f"is {d:.4g} m from objects[{i}].{key}, closer than the radii plus "
+                        f"the safety margin ({need:.4g} m)",
+                    )

@@ -1,0 +1,464 @@
+"""The result of executing a plan: an immutable :class:`Run`, its metrics and its JSON file.
+
+Array shapes follow :mod:`fieldplan.notation` (``N`` samples, ``M`` balls, ``A`` coils)::
+
+    times (N,)  reference (N, M, 2D)  actual (N, M, 2D)  measured (N, M, D)  commands (N-1, A)
+
+Metrics (paper IV): per ball, ``NRMSE = sqrt(mean_n |p[n] - p*[n]|^2) / L`` with the Euclidean
+position error over the whole run and ``L`` the larger side of the workspace
+(``Scenario.platform.size``); also the largest and the final position error, the smallest
+ball-ball clearance during execution, the contacts and the saturated allocation steps.
+
+Run file (JSON), ``format = "fieldplan.run/1"``: ``times``, ``reference``, ``actual`` (the
+simulated plant's true state), ``measured``, ``commands`` (same actuator order as the plan),
+``nrmse`` (M), ``workspace_size`` (m), ``contacts`` (count) and ``contact_events``,
+``settings`` (every plant, controller and allocation setting and the seed), ``metrics``, the
+plan's ``actuators``, ``radii`` and ``scenario`` (so a run can be drawn on its own), and, for
+several runs, ``ensemble`` (per-run NRMSE and the error envelope).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..plan import Plan, atomic_write_text
+from ..scenario import Scenario
+from .platform import Contact
+
+FORMAT = "fieldplan.run/1"
+
+
+def position_errors(reference: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """``(N, M)`` Euclidean position error of interleaved states ``(N, M, 2D)``, m."""
+    return np.linalg.norm(np.asarray(actual)[..., 0::2] - np.asarray(reference)[..., 0::2], axis=-1)
+
+
+def nrmse(reference: np.ndarray, actual: np.ndarray, size: float) -> np.ndarray:
+    """``(M,)`` RMSE of the Euclidean position error over the run, divided by ``size``."""
+    e = position_errors(reference, actual)
+    return np.sqrt(np.mean(e * e, axis=0)) / size
+
+
+def clearance(positions: np.ndarray, radii: np.ndarray) -> float:
+    """Smallest surface-to-surface distance of two balls over positions ``(N, M, D)``, m."""
+    m = positions.shape[1]
+    best = math.inf
+    for k in range(m):
+        for i in range(k):
+            d = np.linalg.norm(positions[:, k] - positions[:, i], axis=1) - radii[k] - radii[i]
+            best = min(best, float(d.min()))
+    return best
+
+
+@dataclass(frozen=True)
+class Ensemble:
+    """Summary of ``K`` runs of the same plan with different seeds (paper Fig. 5's envelope).
+
+    Attributes
+    ----------
+    seeds
+        ``(K,)`` seeds.
+    nrmse
+        ``(K, M)`` NRMSE of every run and ball.
+    error_mean, error_low, error_high
+        ``(N, M)`` mean, minimum and maximum position error over the runs, m.
+    contacts, saturated_steps
+        ``(K,)`` per run.
+    failed
+        Number of runs that raised instead of finishing (not in the arrays).
+    """
+
+    seeds: np.ndarray
+    nrmse: np.ndarray
+    error_mean: np.ndarray
+    error_low: np.ndarray
+    error_high: np.ndarray
+    contacts: np.ndarray
+    saturated_steps: np.ndarray
+    failed: int = 0
+
+    def __post_init__(self) -> None:
+        _freeze(
+            self,
+            (
+                "seeds",
+                "nrmse",
+                "error_mean",
+                "error_low",
+                "error_high",
+                "contacts",
+                "saturated_steps",
+            ),
+        )
+
+    @property
+    def runs(self) -> int:
+        """``K``, the runs that finished."""
+        return int(len(self.seeds))
+
+    @classmethod
+    def of(cls, runs: list[Run], failed: int = 0) -> Ensemble:
+        """The summary of finished runs of one plan."""
+        errs = np.stack([r.errors() for r in runs])
+        return cls(
+            seeds=np.array([r.settings.get("seed", -1) for r in runs], dtype=float),
+            nrmse=np.stack([r.nrmse for r in runs]),
+            error_mean=errs.mean(axis=0),
+            error_low=errs.min(axis=0),
+            error_high=errs.max(axis=0),
+            contacts=np.array([r.n_contacts for r in runs], dtype=float),
+            saturated_steps=np.array([r.saturated_steps for r in runs], dtype=float),
+            failed=failed,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seeds": [int(s) for s in self.seeds],
+            "nrmse": self.nrmse.tolist(),
+            "error_mean": self.error_mean.tolist(),
+            "error_low": self.error_low.tolist(),
+            "error_high": self.error_high.tolist(),
+            "contacts": [int(c) for c in self.contacts],
+            "saturated_steps": [int(c) for c in self.saturated_steps],
+            "failed": self.failed,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Ensemble:
+        return cls(**{k: (v if k == "failed" else np.array(v, dtype=float)) for k, v in d.items()})
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed-loop execution of a plan.
+
+    Attributes
+    ----------
+    times
+        ``(N,)`` s.
+    reference
+        ``(N, M, 2D)`` planned states.
+    actual
+        ``(N, M, 2D)`` true states of the plant at the samples (NaN on real hardware).
+    measured
+        ``(N, M, D)`` camera positions (noisy, delayed) used by the controller.
+    commands
+        ``(N-1, A)`` applied coil commands, the plan's actuator order.
+    desired_forces, achieved_forces
+        ``(N-1, M, D)`` eq. (29)'s force and what the allocated commands give under the
+        model at the evaluation position, N.
+    saturated
+        ``(N-1,)`` steps whose desired forces were not attainable (see
+        :class:`~fieldplan.tracking.allocation.Allocation`).
+    allocation_seconds
+        ``(N-1,)`` wall time of each allocation, s.
+    actuators
+        ``(A, D)`` coil positions, m.
+    radii
+        ``(M,)`` m.
+    workspace_size
+        Larger side of the workspace, m (the NRMSE's denominator).
+    contacts
+        Ball-ball contacts during the run.
+    min_clearance
+        Smallest surface-to-surface distance of two balls during execution (at every fine
+        step on the simulator), m; negative is the overlap found at a contact.
+    wall_hits
+        Times a ball was stopped by a wall.
+    allocation_retries, allocation_fallbacks
+        Allocation steps the solver had to retry, and steps solved by the BVLS fallback.
+    settings
+        Every setting used, with the seed.
+    scenario
+        The plan's scenario (plain dict).
+    ensemble
+        Summary of several runs (this run being one of them), or ``None``.
+    """
+
+    times: np.ndarray
+    reference: np.ndarray
+    actual: np.ndarray
+    measured: np.ndarray
+    commands: np.ndarray
+    desired_forces: np.ndarray
+    achieved_forces: np.ndarray
+    saturated: np.ndarray
+    allocation_seconds: np.ndarray
+    actuators: np.ndarray
+    radii: np.ndarray
+    workspace_size: float
+    contacts: tuple[Contact, ...] = ()
+    min_clearance: float = math.nan
+    wall_hits: int = 0
+    allocation_retries: int = 0
+    allocation_fallbacks: int = 0
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    scenario: Mapping[str, Any] = field(default_factory=dict)
+    ensemble: Ensemble | None = None
+
+    def __post_init__(self) -> None:
+        _freeze(
+            self,
+            (
+                "times",
+                "reference",
+                "actual",
+                "measured",
+                "commands",
+                "desired_forces",
+                "achieved_forces",
+                "allocation_seconds",
+                "actuators",
+                "radii",
+            ),
+        )
+        sat = np.array(self.saturated, dtype=bool)
+        sat.setflags(write=False)
+        object.__setattr__(self, "saturated", sat)
+
+    @classmethod
+    def from_record(
+        cls,
+        plan: Plan,
+        scenario: Scenario,
+        record: Mapping[str, Any],
+        contacts: tuple[Contact, ...],
+        min_clearance: float,
+        wall_hits: int,
+        settings: Mapping[str, Any],
+    ) -> Run:
+        """Assemble a run from the tracker's record."""
+        return cls(
+            times=plan.times,
+            reference=plan.states,
+            actual=record["actual"],
+            measured=record["measured"],
+            commands=record["commands"],
+            desired_forces=record["desired_forces"],
+            achieved_forces=record["achieved_forces"],
+            saturated=record["saturated"],
+            allocation_seconds=record["allocation_seconds"],
+            actuators=plan.actuators,
+            radii=plan.radii(),
+            workspace_size=scenario.platform.size,
+            contacts=contacts,
+            min_clearance=min_clearance,
+            wall_hits=wall_hits,
+            allocation_retries=int(record.get("allocation_retries", 0)),
+            allocation_fallbacks=int(record.get("allocation_fallbacks", 0)),
+            settings=settings,
+            scenario=dict(plan.scenario),
+        )
+
+    # ------------------------------------------------------------------ metrics
+
+    @property
+    def n_objects(self) -> int:
+        """``M``."""
+        return int(self.reference.shape[1])
+
+    def errors(self) -> np.ndarray:
+        """``(N, M)`` Euclidean position error of the true state, m."""
+        return position_errors(self.reference, self.actual)
+
+    @property
+    def nrmse(self) -> np.ndarray:
+        """``(M,)`` NRMSE per ball (a fraction; x 100 for %)."""
+        return nrmse(self.reference, self.actual, self.workspace_size)
+
+    @property
+    def max_error(self) -> np.ndarray:
+        """``(M,)`` largest position error, m."""
+        return self.errors().max(axis=0)
+
+    @property
+    def final_error(self) -> np.ndarray:
+        """``(M,)`` position error at the last sample, m."""
+        return self.errors()[-1]
+
+    @property
+    def n_contacts(self) -> int:
+        """Number of ball-ball contacts."""
+        return len(self.contacts)
+
+    @property
+    def saturated_steps(self) -> int:
+        """Number of control steps with a saturated allocation."""
+        return int(np.count_nonzero(self.saturated))
+
+    @property
+    def allocation_median_ms(self) -> float:
+        """Median allocation time, ms (NaN in open loop)."""
+        s = self.allocation_seconds[self.allocation_seconds > 0]
+        return float(np.median(s) * 1e3) if s.size else math.nan
+
+    def metrics(self) -> dict[str, Any]:
+        """Every metric as plain numbers."""
+        return {
+            "nrmse": self.nrmse.tolist(),
+            "nrmse_mean": float(np.mean(self.nrmse)),
+            "max_error": self.max_error.tolist(),
+            "final_error": self.final_error.tolist(),
+            "min_clearance": _num(self.min_clearance),
+            "sampled_clearance": _num(clearance(self.actual[..., 0::2], self.radii)),
+            "contacts": self.n_contacts,
+            "wall_hits": self.wall_hits,
+            "saturated_steps": self.saturated_steps,
+            "allocation_median_ms": _num(self.allocation_median_ms),
+            "allocation_retries": self.allocation_retries,
+            "allocation_fallbacks": self.allocation_fallbacks,
+        }
+
+    def with_ensemble(self, ensemble: Ensemble) -> Run:
+        """A copy carrying the summary of several runs."""
+        from dataclasses import replace
+
+        return replace(self, ensemble=ensemble)
+
+    # ------------------------------------------------------------------ files
+
+    def to_dict(self) -> dict[str, Any]:
+        """The run file's content."""
+        doc: dict[str, Any] = {
+            "format": FORMAT,
+            "times": self.times.tolist(),
+            "reference": self.reference.tolist(),
+            "actual": _nan_list(self.actual),
+            "measured": self.measured.tolist(),
+            "commands": self.commands.tolist(),
+            "nrmse": self.nrmse.tolist(),
+            "workspace_size": self.workspace_size,
+            "contacts": self.n_contacts,
+            "contact_events": [
+                {"time": c.time, "pair": list(c.pair), "speed": c.speed} for c in self.contacts
+            ],
+            "settings": dict(self.settings),
+            "metrics": self.metrics(),
+            "desired_forces": self.desired_forces.tolist(),
+            "achieved_forces": self.achieved_forces.tolist(),
+            "saturated": [bool(s) for s in self.saturated],
+            "allocation_seconds": self.allocation_seconds.tolist(),
+            "actuators": self.actuators.tolist(),
+            "radii": self.radii.tolist(),
+            "min_clearance": _num(self.min_clearance),
+            "wall_hits": self.wall_hits,
+            "allocation_retries": self.allocation_retries,
+            "allocation_fallbacks": self.allocation_fallbacks,
+            "scenario": dict(self.scenario),
+        }
+        if self.ensemble is not None:
+            doc["ensemble"] = self.ensemble.to_dict()
+        return doc
+
+    def save(self, path: str | Path) -> None:
+        """Write the run as JSON, atomically."""
+        atomic_write_text(path, json.dumps(self.to_dict(), allow_nan=False))
+
+
+def load_run(path: str | Path) -> Run:
+    """Read a run file.
+
+    Raises
+    ------
+    InputError
+        For a missing file, a file that is not JSON or not a fieldplan run.
+    """
+    src = str(path)
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(src, None, "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(src, None, f"cannot read file ({exc.__class__.__name__})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(src, None, f"not a valid JSON file: {exc}") from None
+    return run_from_dict(doc, src)
+
+
+def run_from_dict(doc: Any, source: str = "<run>") -> Run:
+    """Build a :class:`Run` from the content of a run file."""
+    if not isinstance(doc, dict):
+        raise InputError(source, None, "not a fieldplan run (expected a JSON object)")
+    if doc.get("format") != FORMAT:
+        raise InputError(source, "format", f"expected {FORMAT!r}, got {doc.get('format')!r}")
+    try:
+        run = Run(
+            times=np.array(doc["times"], dtype=float),
+            reference=np.array(doc["reference"], dtype=float),
+            actual=np.array(_none_nan(doc["actual"]), dtype=float),
+            measured=np.array(doc["measured"], dtype=float),
+            commands=np.array(doc["commands"], dtype=float),
+            desired_forces=np.array(doc["desired_forces"], dtype=float),
+            achieved_forces=np.array(doc["achieved_forces"], dtype=float),
+            saturated=np.array(doc["saturated"], dtype=bool),
+            allocation_seconds=np.array(doc["allocation_seconds"], dtype=float),
+            actuators=np.array(doc["actuators"], dtype=float),
+            radii=np.array(doc["radii"], dtype=float),
+            workspace_size=float(doc["workspace_size"]),
+            contacts=tuple(
+                Contact(
+                    time=float(c["time"]),
+                    pair=(int(c["pair"][0]), int(c["pair"][1])),
+                    speed=float(c["speed"]),
+                )
+                for c in doc.get("contact_events", [])
+            ),
+            min_clearance=_none_nan(doc.get("min_clearance")),
+            wall_hits=int(doc.get("wall_hits", 0)),
+            allocation_retries=int(doc.get("allocation_retries", 0)),
+            allocation_fallbacks=int(doc.get("allocation_fallbacks", 0)),
+            settings=doc.get("settings", {}),
+            scenario=doc.get("scenario", {}),
+            ensemble=Ensemble.from_dict(doc["ensemble"]) if doc.get("ensemble") else None,
+        )
+    except KeyError as exc:
+        raise InputError(source, str(exc.args[0]), "missing key") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(source, None, f"malformed run file: {exc}") from None
+    n, m = run.reference.shape[:2]
+    if (
+        run.times.shape != (n,)
+        or run.actual.shape != run.reference.shape
+        or run.measured.shape[:2] != (n, m)
+        or run.commands.shape[0] != n - 1
+    ):
+        raise InputError(source, "reference", "array shapes of the run do not agree")
+    return run
+
+
+def _freeze(obj: Any, names: tuple[str, ...]) -> None:
+    for name in names:
+        arr = np.array(getattr(obj, name), dtype=float)
+        arr.setflags(write=False)
+        object.__setattr__(obj, name, arr)
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _nan_list(a: np.ndarray) -> Any:
+    """Nested lists with NaN as None (JSON has no NaN)."""
+    return _nan_list_rec(np.asarray(a).tolist())
+
+
+def _nan_list_rec(x: Any) -> Any:
+    if isinstance(x, list):
+        return [_nan_list_rec(v) for v in x]
+    return x if math.isfinite(x) else None
+
+
+def _none_nan(x: Any) -> Any:
+    if x is None:
+        return math.nan
+    if isinstance(x, list):
+        return [_none_nan(v) for v in x]
+    return x

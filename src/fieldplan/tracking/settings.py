@@ -1,0 +1,308 @@
+"""Typed settings of closed-loop execution: the simulated plant, the controller, the allocation.
+
+Every setting has a stated default; unknown names are rejected with the name of the option
+(``ValueError`` here, turned into :class:`~fieldplan.errors.InputError` by the command line).
+
+Two sets of plant defaults exist:
+
+- :data:`IDEAL` (the dataclass defaults): no mismatch, no noise, no delay. Tests use it.
+- :data:`CLI_MISMATCH`, :data:`CLI_NOISE`, :data:`CLI_DELAY`: what ``fieldplan track`` uses
+  unless told otherwise. The values and why they were chosen:
+
+  ============  =========  ==================================================================
+  name          CLI value  meaning and reason
+  ============  =========  ==================================================================
+  ``c``         +0.10      plant field strength ``c`` is 10 % above the planner's model: the
+                           fitted ``c`` of magman-parameters.md is of medium confidence and was
+                           fitted for a 20 mm ball, then scaled by volume.
+  ``b``         +0.05      plant length constant ``b`` 5 % above the model. Near a coil the
+                           force goes like ``b^-5``, so this alone weakens the peak force by
+                           ~22 %; with ``c`` the net peak is ~14 % weaker and the field shape
+                           differs, not just its scale.
+  ``c_spread``  0.05       per-ball relative standard deviation of ``c``, drawn for every run
+                           from the seed (balls and their magnetization differ); it is what
+                           makes the envelope of ``--runs K`` more than camera noise.
+  ``damping``   0.031      viscous damping, N s/m: the 0.25 N s/m of the reference simulation
+                           (20 mm ball, low confidence) scaled by ball volume to 10 mm,
+                           0.25 / 8, so that the damping rate ``d / m_e`` (~5 1/s) is the same,
+                           as ``c`` was scaled to keep the acceleration capability.
+  ``rolling``   0.002      rolling resistance coefficient (force ``C_rr m g`` against the
+                           motion); small, as for a hardened steel ball on a hard flat top.
+  noise         0.2 mm     standard deviation of the camera position measurement, per axis.
+  delay         1 sample   the camera image used at step ``n`` was taken at step ``n - 1``.
+  ============  =========  ==================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+#: Names accepted by ``--mismatch`` and :meth:`Mismatch.parse`, with their meaning.
+MISMATCH_HELP = {
+    "c": "relative error of the field constant c of the plant vs the model (0.1 = +10 %)",
+    "b": "relative error of the field constant b of the plant vs the model",
+    "c_spread": "per-ball relative standard deviation of c, drawn per run from the seed",
+    "damping": "viscous damping coefficient, N s/m",
+    "rolling": "rolling resistance coefficient C_rr (force C_rr m g against the motion)",
+}
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """How the simulated plant differs from the planner's model. All zero: an ideal plant.
+
+    Attributes
+    ----------
+    c
+        Relative error of the field constant ``c`` of every ball: plant ``c = (1 + c) c_model``.
+    b
+        Relative error of ``b``: plant ``b = (1 + b) b_model``.
+    c_spread
+        Standard deviation of a further per-ball relative error of ``c``, drawn per run.
+    damping
+        Viscous damping coefficient, N s/m (force ``-d v`` on each ball).
+    rolling
+        Rolling resistance coefficient ``C_rr``: force ``C_rr m g`` against the motion
+        (``m`` the real mass; the normal component of the magnetic force is neglected).
+    """
+
+    c: float = 0.0
+    b: float = 0.0
+    c_spread: float = 0.0
+    damping: float = 0.0
+    rolling: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"mismatch {f.name} must be a finite number, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+        if self.c <= -1 or self.b <= -1:
+            raise ValueError("mismatch c and b must be above -1 (a relative error)")
+        for name in ("c_spread", "damping", "rolling"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"mismatch {name} must not be negative")
+
+    @classmethod
+    def parse(cls, text: str, base: Mismatch | None = None) -> Mismatch:
+        """Read ``"c=0.1,b=0.05,damping=0.02"``; names not given keep the value of ``base``.
+
+        Raises
+        ------
+        ValueError
+            For an unknown name (the message lists the known ones) or a bad number.
+        """
+        values: dict[str, float] = {}
+        for item in text.split(","):
+            item = item.strip()
+            if not item:
+                continue
+            name, sep, value = item.partition("=")
+            name = name.strip()
+            if not sep:
+                raise ValueError(f"mismatch item {item!r} is not NAME=VALUE")
+            if name not in MISMATCH_HELP:
+                known = ", ".join(MISMATCH_HELP)
+                raise ValueError(f"unknown mismatch {name!r} (known: {known})")
+            try:
+                values[name] = float(value)
+            except ValueError:
+                raise ValueError(f"mismatch {name}: {value.strip()!r} is not a number") from None
+        return replace(base or cls(), **values)
+
+    def describe(self) -> str:
+        """``c=0.1,b=0.05,...``, the form :meth:`parse` reads."""
+        return ",".join(f"{k}={v:g}" for k, v in asdict(self).items())
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """The simulated platform.
+
+    Attributes
+    ----------
+    mismatch
+        Model mismatch, see :class:`Mismatch`.
+    noise
+        Standard deviation of the camera position measurement, m, per axis.
+    delay
+        Measurement delay in whole control samples.
+    fine_step
+        Integration step of the ball dynamics, s (1 ms or finer); the control period is
+        divided into ``ceil(Ts / fine_step)`` equal RK4 steps.
+    restitution
+        Coefficient of restitution of ball-ball impacts, 0 (plastic) to 1 (elastic);
+        0.9 is typical of hardened steel balls.
+    gravity
+        m/s^2, for the rolling resistance.
+    """
+
+    mismatch: Mismatch = field(default_factory=Mismatch)
+    noise: float = 0.0
+    delay: int = 0
+    fine_step: float = 0.001
+    restitution: float = 0.9
+    gravity: float = 9.81
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mismatch, Mismatch):
+            raise ValueError("mismatch must be a Mismatch")
+        if not (math.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"noise must be a non-negative number of metres, got {self.noise!r}")
+        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
+            raise ValueError(f"delay must be a whole number of samples >= 0, got {self.delay!r}")
+        if not (0 < self.fine_step <= 0.001):
+            raise ValueError(f"fine_step must be in (0, 0.001] s, got {self.fine_step!r}")
+        if not (0 <= self.restitution <= 1):
+            raise ValueError(f"restitution must be in [0, 1], got {self.restitution!r}")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """The tracking controller of paper III.B (eqs. 27-29).
+
+    Attributes
+    ----------
+    q, r
+        Per-axis LQR weights: ``Q = diag(q0, q1, q0, q1)`` on ``(x, vx, y, vy)`` and
+        ``R = diag(r, r)`` (the paper's ``Q = diag(2, 3, 2, 3)``, ``R = diag(2, 2)``).
+    lqr_input
+        What the LQR's input is. ``"force"`` (default): the design model is the ball of paper
+        eqs. (15)-(16), input the force in N on the effective mass in kg (``B = [.., 1/m_e]``),
+        so ``K`` is in N/m and N s/m. ``"acceleration"``: the per-unit-mass double integrator,
+        ``K`` maps a state error to an acceleration and the force is ``m_e K e``. See
+        :mod:`fieldplan.tracking.lqr` for the measurements behind the default.
+    filter_time
+        Time constant ``T`` of the velocity filter (eq. 27), s; must exceed ``Ts / 2``.
+        Default 0.05 s = 5 Ts, see :class:`fieldplan.tracking.estimator.VelocityFilter`.
+    mode
+        ``"feedback"`` (eq. 29), ``"feedforward"`` (eq. 29 with ``K = 0``: the planned force
+        allocated at the measured position) or ``"open_loop"`` (the plan's commands as they are).
+    gain_position
+        Where the allocation evaluates the gains ``G(x)``: ``"midpoint"`` (default), the
+        measured position moved by half of the planned displacement over the control period,
+        so that the force *averaged over the period* (the command is held while the ball moves)
+        matches the desired one to second order; ``"measured"``, the measured position as is.
+    filter_reference
+        Compare the estimate with the planned state whose velocity went through the same
+        filter ``H(z)`` (default), rather than with the planned velocity itself. The estimate
+        lags the true velocity by about ``T - Ts/2``; with the raw planned velocity that lag
+        reads as a tracking error and the feedback fights the plan (ideal plant, 1 s move:
+        NRMSE 1 % instead of 0.02 % with the ``"acceleration"`` gain).
+    delay_compensation
+        Samples of camera delay the controller assumes: the estimate (which describes the
+        state that many samples ago) is moved forward with the double integrator under the
+        forces commanded since, and the gains are evaluated at the moved position. 0 (default)
+        does nothing; the command line sets it to ``--delay``.
+    """
+
+    q: tuple[float, float] = (2.0, 3.0)
+    r: float = 2.0
+    lqr_input: str = "force"
+    filter_time: float = 0.05
+    mode: str = "feedback"
+    gain_position: str = "midpoint"
+    filter_reference: bool = True
+    delay_compensation: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", tuple(float(v) for v in self.q))
+        if len(self.q) != 2 or min(self.q) < 0:
+            raise ValueError(f"q must be two non-negative weights, got {self.q!r}")
+        if not self.r > 0:
+            raise ValueError(f"r must be positive, got {self.r!r}")
+        _choice("lqr_input", self.lqr_input, ("acceleration", "force"))
+        _choice("mode", self.mode, ("feedback", "feedforward", "open_loop"))
+        _choice("gain_position", self.gain_position, ("midpoint", "measured"))
+        if not self.filter_time > 0:
+            raise ValueError(f"filter_time must be positive, got {self.filter_time!r}")
+        d = self.delay_compensation
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ValueError(f"delay_compensation must be a whole number >= 0, got {d!r}")
+
+
+@dataclass(frozen=True)
+class AllocationSettings:
+    """The inner loop: coil commands from desired forces (a bounded least-squares QP).
+
+    Attributes
+    ----------
+    solver
+        Name of an :class:`~fieldplan.tracking.allocation.Allocator` (``"daqp"``, ``"bvls"``).
+    regularization
+        ``lambda`` of ``min ||G^T v - u||^2 + lambda ||v||^2``, with forces measured in units
+        of the largest single-coil force (see ``AllocationProblem.force_scale``): ``1e-6`` costs
+        a relative force error of about ``1e-5`` and makes the Hessian positive definite
+        (``G^T`` has only ``M D`` rows for ``A`` columns).
+    saturation_rtol, saturation_atol
+        A step is *saturated* when for some ball the achieved force misses the desired one by
+        more than ``saturation_rtol |u_des| + saturation_atol`` (N): defaults 2 % and 0.1 mN
+        (0.1 mN is ~0.2 % of one coil's peak force on a 10 mm ball).
+    """
+
+    solver: str = "daqp"
+    regularization: float = 1e-6
+    saturation_rtol: float = 0.02
+    saturation_atol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if not self.regularization > 0:
+            raise ValueError(f"regularization must be positive, got {self.regularization!r}")
+        if self.saturation_rtol < 0 or self.saturation_atol < 0:
+            raise ValueError("saturation tolerances must not be negative")
+
+
+@dataclass(frozen=True)
+class TrackSettings:
+    """Everything that decides a run, besides the plan and the seed."""
+
+    plant: PlantSettings = field(default_factory=PlantSettings)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    allocation: AllocationSettings = field(default_factory=AllocationSettings)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (what run files store)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> TrackSettings:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        _known(doc, "settings", {"plant", "controller", "allocation"})
+        plant = dict(doc.get("plant", {}))
+        _known(plant, "plant", {f.name for f in fields(PlantSettings)})
+        mm = plant.pop("mismatch", {})
+        _known(mm, "plant.mismatch", {f.name for f in fields(Mismatch)})
+        ctrl = dict(doc.get("controller", {}))
+        _known(ctrl, "controller", {f.name for f in fields(ControllerSettings)})
+        if "q" in ctrl:
+            ctrl["q"] = tuple(ctrl["q"])
+        alloc = dict(doc.get("allocation", {}))
+        _known(alloc, "allocation", {f.name for f in fields(AllocationSettings)})
+        return cls(
+            plant=PlantSettings(mismatch=Mismatch(**mm), **plant),
+            controller=ControllerSettings(**ctrl),
+            allocation=AllocationSettings(**alloc),
+        )
+
+
+#: An ideal plant: no mismatch, no noise, no delay.
+IDEAL = PlantSettings()
+#: Defaults of ``fieldplan track`` (see the module docstring for the reasons).
+CLI_MISMATCH = Mismatch(c=0.10, b=0.05, c_spread=0.05, damping=0.03125, rolling=0.002)
+CLI_NOISE = 0.0002
+CLI_DELAY = 1
+
+
+def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, not {value!r}")
+
+
+def _known(doc: Mapping[str, Any], where: str, allowed: set[str]) -> None:
+    for key in doc:
+        if key not in allowed:
+            raise ValueError(f"unknown setting {where}.{key} (known: {', '.join(sorted(allowed))})")

@@ -1,0 +1,229 @@
+"""Closed-loop execution of a plan (paper III.B): estimator, LQR, allocation, platform.
+
+At every control step ``n = 0 .. N-2``::
+
+    p      = platform.measure()                          camera positions (M, D)
+    x_hat  = [p, H(z) p]                                 eqs. (27)-(28)
+    u      = u*[n] - m_e K (x_hat - x*[n])               eq. (29), per ball
+    v      = argmin ||G(p_eval)^T v - u||^2 + lambda ||v||^2,  lower <= v <= upper
+    platform.apply(v)                                    v held for Ts
+
+``p_eval`` is where the gains are evaluated (``ControllerSettings.gain_position``). The
+tracker only talks to the :class:`~fieldplan.tracking.platform.Platform` protocol; the true
+state is read only from a :class:`~fieldplan.tracking.platform.SimulatedPlatform`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ..model import Model, build_model
+from ..plan import Plan
+from ..scenario import Scenario, scenario_from_dict
+from .allocation import AllocationProblem, allocate, make_allocator
+from .estimator import VelocityFilter
+from .lqr import tracking_gain
+from .platform import Platform, SimulatedPlatform
+from .run import Run
+from .settings import TrackSettings
+
+
+class Tracker:
+    """Executes one plan on a platform.
+
+    Parameters
+    ----------
+    plan
+        The plan to follow.
+    settings
+        Controller and allocation settings (the plant settings are used by :func:`track`).
+    model
+        The planner's model of the platform (default: built from ``plan.scenario``).
+
+    Attributes
+    ----------
+    gains
+        ``(M, D, 2D)`` force-feedback gain of each ball (N/m, N s/m).
+    problem
+        The allocation problem.
+    """
+
+    def __init__(
+        self, plan: Plan, settings: TrackSettings | None = None, model: Model | None = None
+    ) -> None:
+        self.plan = plan
+        self.settings = settings or TrackSettings()
+        self.scenario: Scenario = scenario_from_dict(plan.scenario, source="<plan scenario>")
+        self.model = model or build_model(self.scenario)
+        if self.model.actuators.count != plan.commands.shape[1]:
+            raise ValueError(
+                f"the plan has {plan.commands.shape[1]} actuators but its scenario "
+                f"describes {self.model.actuators.count}"
+            )
+        self.sample_time = plan.sample_time
+        c = self.settings.controller
+        masses = self.model.effective_masses()
+        dim = self.model.dim
+        self.gains = np.stack(
+            [
+                tracking_gain(self.sample_time, dim, c.q, c.r, c.lqr_input, float(me))
+                for me in masses
+            ]
+        )
+        if c.mode != "feedback":
+            self.gains = np.zeros_like(self.gains)
+        a = self.settings.allocation
+        self.problem = AllocationProblem.for_model(self.model, a.regularization)
+
+    def _predict(self, x_hat: np.ndarray, achieved: np.ndarray, k: int, d: int) -> np.ndarray:
+        """Move the estimate of the camera's time ``k - d`` forward to ``k`` with the double
+        integrator under the forces the controller itself commanded in between."""
+        ts = self.sample_time
+        me = self.model.effective_masses()[:, None]
+        x = x_hat.copy()
+        for i in range(k - d, k):
+            a = achieved[i] / me if i >= 0 else 0.0
+            x[:, 0::2] += ts * x[:, 1::2] + 0.5 * ts * ts * a
+            x[:, 1::2] += ts * a
+        return x
+
+    def execute(self, platform: Platform) -> dict[str, Any]:
+        """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`)."""
+        plan = self.plan
+        ctrl = self.settings.controller
+        alloc = self.settings.allocation
+        ref = plan.states
+        n, m = ref.shape[:2]
+        dim = self.model.dim
+        allocator = make_allocator(alloc.solver, self.problem)
+        field = self.model.field
+        simulated = isinstance(platform, SimulatedPlatform)
+
+        measured = np.empty((n, m, dim))
+        actual = np.full((n, m, 2 * dim), math.nan)
+        commands = np.empty((n - 1, self.model.actuators.count))
+        desired = np.zeros((n - 1, m, dim))
+        achieved = np.zeros((n - 1, m, dim))
+        saturated = np.zeros(n - 1, dtype=bool)
+        seconds = np.zeros(n - 1)
+
+        first = platform.measure()
+        est = VelocityFilter(ctrl.filter_time, self.sample_time, first, velocities=ref[0][:, 1::2])
+        d = ctrl.delay_compensation
+        ref_pos = ref[..., 0::2]
+        ref_est = VelocityFilter(
+            ctrl.filter_time, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2]
+        )
+        p = first
+        for k in range(n - 1):
+            if k > 0:
+                p = platform.measure()
+            measured[k] = p
+            if simulated:
+                actual[k] = platform.state  # type: ignore[attr-defined]
+            x_hat = est.estimate(p)
+            if ctrl.mode == "open_loop":
+                v = np.asarray(plan.commands[k], dtype=float)
+                commands[k] = v
+                desired[k] = plan.forces[k]
+                achieved[k] = np.einsum("mad,a->md", field.all_gains(p), v)  # type: ignore[attr-defined]
+                platform.apply(v)
+                continue
+            if d:
+                x_hat = self._predict(x_hat, achieved, k, d)
+            if ctrl.filter_reference:
+                x_ref = ref_est.estimate(ref_pos[k])
+            else:
+                x_ref = ref[k]
+            err = x_hat - x_ref
+            u = plan.forces[k] - np.einsum("mij,mj->mi", self.gains, err)
+            p_hat = x_hat[:, 0::2]
+            if ctrl.gain_position == "midpoint":
+                p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
+            else:
+                p_eval = p_hat
+            res = allocate(
+                allocator,
+                field.all_gains(p_eval),  # type: ignore[attr-defined]
+                u,
+                alloc.saturation_rtol,
+                alloc.saturation_atol,
+            )
+            commands[k] = res.commands
+            desired[k] = u
+            achieved[k] = res.achieved
+            saturated[k] = res.saturated
+            seconds[k] = res.seconds
+            platform.apply(res.commands)
+        measured[n - 1] = platform.measure()
+        if simulated:
+            actual[n - 1] = platform.state  # type: ignore[attr-defined]
+        return {
+            "measured": measured,
+            "actual": actual,
+            "commands": commands,
+            "desired_forces": desired,
+            "achieved_forces": achieved,
+            "saturated": saturated,
+            "allocation_seconds": seconds,
+            "allocation_retries": int(getattr(allocator, "retries", 0)),
+            "allocation_fallbacks": int(getattr(allocator, "fallbacks", 0)),
+        }
+
+
+def track(
+    plan: Plan,
+    settings: TrackSettings | None = None,
+    seed: int = 0,
+    initial_state: np.ndarray | None = None,
+) -> Run:
+    """Execute ``plan`` in closed loop on a :class:`SimulatedPlatform` and measure it.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    settings
+        Plant, controller and allocation settings (default: ideal plant, paper controller).
+    seed
+        Seed of every random draw of the run.
+    initial_state
+        ``(M, 2D)`` true initial state of the plant (default: the plan's first state).
+
+    Returns
+    -------
+    Run
+        The recorded run and its metrics.
+    """
+    settings = settings or TrackSettings()
+    tracker = Tracker(plan, settings)
+    x0 = plan.states[0] if initial_state is None else initial_state
+    platform = SimulatedPlatform(
+        tracker.scenario,
+        plan.sample_time,
+        settings.plant,
+        seed=seed,
+        initial_state=x0,
+        model=tracker.model,
+    )
+    rec = tracker.execute(platform)
+    return Run.from_record(
+        plan=plan,
+        scenario=tracker.scenario,
+        record=rec,
+        contacts=tuple(platform.contacts),
+        min_clearance=platform.min_clearance,
+        wall_hits=platform.wall_hits,
+        settings=_settings_dict(settings, seed),
+    )
+
+
+def _settings_dict(settings: TrackSettings, seed: int) -> Mapping[str, Any]:
+    d = settings.to_dict()
+    d["seed"] = int(seed)
+    return json.loads(json.dumps(d))  # plain JSON types, as a loaded run file has them

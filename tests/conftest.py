@@ -1,0 +1,26 @@
+"""Shared fixtures: the standard problems and tolerances."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+import pytest
+
+matplotlib.use("Agg")
+
+from fieldplan import problems  # noqa: E402
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def single_ball():
+    """Paper IV.A: one ball across the platform in 1 s."""
+    return problems.single_ball()
+
+
+@pytest.fixture(scope="session")
+def two_ball_swap():
+    """Two balls swapping along a line on a small grid (reduced multi-ball case)."""
+    return problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.02)

@@ -1,0 +1,167 @@
+"""Tests of the fast transcription (fieldplan.fast, fieldplan.fast_solve).
+
+Properties, not numbers: every plan passes the independent checker, the fast method's
+cost is within ``COST_FACTOR`` of the baseline's from the same initial guess, pair
+screening never returns a collision.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fieldplan.fast import FastSettings, build_fast
+from fieldplan.fast_solve import plan_fast
+from fieldplan.initializers import InitialGuess, states_from_positions
+from fieldplan.model import build_model
+from fieldplan.scenario import Scenario, scenario_from_dict
+from fieldplan.solve import make_guess, solve_transcription
+from fieldplan.transcription import build_baseline
+from fieldplan.verify import verify_plan
+
+#: The fast method may end in another local optimum; it must not be much worse.
+COST_FACTOR = 1.05
+
+
+def scenario(
+    starts: list[list[float]],
+    goals: list[list[float]],
+    *,
+    grid: int = 4,
+    horizon: Any = 1.0,
+    sample_time: float = 0.02,
+    **plan: Any,
+) -> Scenario:
+    """A Magman-like scenario on a ``grid x grid`` platform."""
+    pitch = 0.025
+    doc = {
+        "name": "test",
+        "platform": {
+            "preset": "magman",
+            "grid": [grid, grid],
+            "workspace": [[-pitch / 2] * 2, [(grid - 0.5) * pitch] * 2],
+        },
+        "objects": [{"start": s, "goal": g} for s, g in zip(starts, goals, strict=True)],
+        "plan": {"horizon": horizon, "sample_time": sample_time, "init": "linear", **plan},
+    }
+    return scenario_from_dict(doc)
+
+
+def solve_both(s: Scenario) -> tuple[Any, Any]:
+    model = build_model(s)
+    guess = make_guess(s, model)
+    base = solve_transcription(build_baseline(s, model), guess)
+    fast = plan_fast(build_fast(s, model), guess)
+    return base, fast
+
+
+def assert_verified(s: Scenario, plan: Any) -> None:
+    verdict = verify_plan(s, plan)
+    assert plan.status.ok, plan.solver.return_status
+    assert verdict.ok, verdict.table()
+
+
+SINGLE = ([[0.0, 0.0375]], [[0.075, 0.0375]])
+SWAP2 = ([[0.0, 0.0375], [0.075, 0.0375]], [[0.075, 0.0375], [0.0, 0.0375]])
+THREE = (
+    [[0.0, 0.0], [0.075, 0.0], [0.0375, 0.075]],
+    [[0.075, 0.075], [0.0, 0.075], [0.0375, 0.0]],
+)
+
+
+@pytest.mark.parametrize("case", [SINGLE, SWAP2, THREE], ids=["single", "swap2", "three"])
+def test_fast_matches_baseline(case: tuple[list[list[float]], list[list[float]]]) -> None:
+    s = scenario(*case)
+    base, fast = solve_both(s)
+    assert_verified(s, base)
+    assert_verified(s, fast)
+    assert fast.cost <= COST_FACTOR * base.cost
+
+
+def test_same_problem_as_baseline() -> None:
+    """At the baseline's solution the fast NLP's constraints hold (same feasible set)."""
+    s = scenario(*SWAP2)
+    model = build_model(s)
+    base = solve_transcription(build_baseline(s, model), make_guess(s, model))
+    tr = build_fast(s, model)
+    z = tr.pack(base.states, base.commands)
+    assert tr.violation(z) < 1e-6
+    arrays = tr.unpack(z)
+    np.testing.assert_allclose(np.sum(arrays["commands"] ** 2), base.cost, rtol=1e-9)
+
+
+def test_screening_adds_pairs_the_guess_kept_apart() -> None:
+    """Ball 0 waits in the middle; the guess takes ball 1 round it in a wide detour, the
+    optimum (straight through) would run into it: screening must add the pair."""
+    s = scenario([[0.0375, 0.04], [0.0, 0.0375]], [[0.0375, 0.04], [0.075, 0.0375]])
+    model = build_model(s)
+    guess = make_guess(s, model)
+    pos = guess.states[..., 0::2].copy()
+    pos[:, 1, 1] += 0.04 * np.sin(np.linspace(0.0, np.pi, pos.shape[0]))
+    far = InitialGuess(
+        states=states_from_positions(pos, 1.0),
+        commands=guess.commands,
+        forces=guess.forces,
+        horizon=1.0,
+        init="detour",
+        time=0.0,
+    )
+    tr = build_fast(s, model, settings=FastSettings(screen_distance=0.5, bend=0.0))
+    plan = plan_fast(tr, far)
+    assert_verified(s, plan)
+    assert plan.solver.extra["pairs"][0] == 0
+    assert plan.solver.extra["rounds"] >= 2
+
+
+@pytest.mark.parametrize(
+    "plan_changes",
+    [
+        {"hold": "command"},
+        {"integrator": "euler"},
+        {"horizon": "free", "knots": 41, "max_horizon": 2.0, "time_weight": 1.0},
+    ],
+    ids=["hold-command", "euler", "free-time"],
+)
+def test_variants(plan_changes: dict[str, Any]) -> None:
+    s = scenario(*SWAP2, **plan_changes)
+    base, fast = solve_both(s)
+    assert_verified(s, base)
+    assert_verified(s, fast)
+    assert fast.cost <= COST_FACTOR * base.cost
+
+
+def test_goal_disc() -> None:
+    s0 = scenario(*SWAP2)
+    doc = s0.to_dict()
+    for o in doc["objects"]:
+        o["goal_tolerance"] = 0.005
+    s = scenario_from_dict(doc)
+    model = build_model(s)
+    plan = plan_fast(build_fast(s, model), make_guess(s, model))
+    assert_verified(s, plan)
+    for j, o in enumerate(s.objects):
+        assert np.linalg.norm(plan.states[-1, j, 0::2] - o.goal) <= o.goal_tolerance + 1e-6
+
+
+def test_derivatives_against_casadi() -> None:
+    """The hand-assembled Jacobian and Hessian equal CasADi's AD of the same g."""
+    import casadi as ca
+
+    s = scenario(*THREE, sample_time=0.1, hold="command")
+    model = build_model(s)
+    tr = build_fast(s, model)
+    fns = tr.options["_functions"]
+    rng = np.random.default_rng(0)
+    z = rng.uniform(0.2, 0.8, tr.blocks.total)
+    lam = rng.normal(size=len(tr.lbg))
+    jac_ref = ca.Function("j", [fns.z], [ca.jacobian(fns.g, fns.z)])(z)
+    _, jac = fns.jac_g(z, [])
+    np.testing.assert_allclose(np.asarray(ca.densify(jac)), np.asarray(ca.densify(jac_ref)),
+                               atol=1e-9, rtol=1e-9)
+    lag = 1.5 * fns.f + ca.dot(ca.MX(lam), fns.g)
+    hess_ref = ca.Function("h", [fns.z], [ca.triu(ca.hessian(lag, fns.z)[0])])(z)
+    hess = fns.hess_lag(z, [], 1.5, lam)
+    np.testing.assert_allclose(np.asarray(ca.densify(hess)), np.asarray(ca.densify(hess_ref)),
+                               atol=1e-8, rtol=1e-8)

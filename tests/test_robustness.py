@@ -1,0 +1,84 @@
+"""Recovery, diagnosis, pre-check, warm start, interruption and determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldplan import problems
+from fieldplan.diagnose import diagnose, precheck
+from fieldplan.initializers.warm import guess_from_plan
+from fieldplan.plan import Status
+from fieldplan.recovery import plan_with_recovery
+from fieldplan.scenario import scenario_from_dict
+from fieldplan.solve import plan_scenario
+from fieldplan.verify import verify_plan
+
+
+def test_precheck_flags_a_horizon_that_is_far_too_short():
+    fast = problems.single_ball(horizon=0.05, sample_time=0.01)
+    msgs = precheck(fast)
+    assert len(msgs) == 1 and "object 0 cannot reach its goal in 0.05 s" in msgs[0]
+    assert precheck(problems.single_ball()) == []
+
+
+def test_diagnosis_names_the_pair_and_time_of_a_collision(two_ball_swap):
+    # one iteration from the straight-line guess: the balls still pass through each other
+    s = two_ball_swap.with_plan(max_iter=1, init="linear")
+    plan = plan_scenario(s)
+    assert plan.status is Status.ITERATION_LIMIT
+    pos = plan.positions()
+    dist = np.linalg.norm(pos[:, 0] - pos[:, 1], axis=1)
+    assert dist.min() < 0.012  # the iterate does collide
+    msgs = diagnose(s, plan)
+    assert any("objects 0 and 1 cannot clear each other between t =" in m for m in msgs), msgs
+
+
+def test_interrupt_returns_the_best_iterate_marked_interrupted(single_ball):
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return len(calls) >= 3
+
+    plan = plan_scenario(single_ball, should_stop=stop)
+    assert plan.status is Status.INTERRUPTED
+    assert np.all(np.isfinite(plan.states))
+    assert plan.solver.iterations <= 3
+
+
+def test_recovery_is_logged_and_recorded(two_ball_swap):
+    s = two_ball_swap.with_plan(max_iter=2, init="linear")
+    lines: list[str] = []
+    plan = plan_with_recovery(s, log=lines.append)
+    attempts = plan.solver.extra["attempts"]
+    names = [a["strategy"] for a in attempts]
+    # linear failed (2 iterations are not enough) -> the other initializer -> relaxed margin
+    assert names[0].startswith("as configured") and "other-init" in names
+    assert "relaxed-margin" in names
+    assert len(lines) >= len(attempts)
+    assert plan.solver.extra["recovered_by"] is None
+    no_retry = plan_with_recovery(s, retry=False)
+    assert len(no_retry.solver.extra["attempts"]) == 1
+
+
+def test_warm_start_after_moving_one_start(single_ball):
+    cold = plan_scenario(single_ball)
+    doc = single_ball.to_dict()
+    doc["objects"][0]["start"] = [0.0, 0.0875 + 0.005]
+    moved = scenario_from_dict(doc)
+    guess = guess_from_plan(moved, cold, cold.commands.shape[1])
+    np.testing.assert_allclose(guess.states[0, 0, 0::2], moved.objects[0].start)
+    np.testing.assert_allclose(guess.states[-1, 0, 0::2], moved.objects[0].goal)
+    warm = plan_scenario(moved, guess=guess)
+    again_cold = plan_scenario(moved)
+    assert warm.status is Status.SOLVED and verify_plan(moved, warm).ok
+    assert warm.solver.iterations < again_cold.solver.iterations
+    assert warm.cost <= again_cold.cost * 1.05
+
+
+def test_same_scenario_seed_and_method_give_the_same_plan_bit_for_bit(two_ball_swap):
+    a = plan_scenario(two_ball_swap, init="rrt", seed=3)
+    b = plan_scenario(two_ball_swap, init="rrt", seed=3)
+    assert a.states.tobytes() == b.states.tobytes()
+    assert a.commands.tobytes() == b.commands.tobytes()
+    assert a.cost == b.cost
