@@ -23,7 +23,7 @@ def test_precheck_flags_a_horizon_that_is_far_too_short():
 
 def test_diagnosis_names_the_pair_and_time_of_a_collision(two_ball_swap):
     # one iteration from the straight-line guess: the balls still pass through each other
-    s = two_ball_swap.with_plan(max_iter=1, init="linear")
+    s = two_ball_swap.with_plan(max_iter=1, init="linear", method="baseline")
     plan = plan_scenario(s)
     assert plan.status is Status.ITERATION_LIMIT
     pos = plan.positions()

@@ -510,8 +510,7 @@ def build_fast(
         options={"_fast": problem, "_functions": fns},
     )
     tr.build_time = time.perf_counter() - t0
-    # the solve hook (see the report): solve.py may call ``tr.solve`` when present
-    tr.solve = lambda guess, progress=None, should_stop=None: solve_fast(  # type: ignore[attr-defined]
+    tr.solve = lambda guess, progress=None, should_stop=None: solve_fast(
         tr, guess, progress, should_stop
     )
     return tr

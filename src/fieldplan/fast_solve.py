@@ -29,6 +29,7 @@ import numpy as np
 from .initializers import InitialGuess, states_from_positions
 from .notation import pair_indices
 from .scenario import Scenario
+from .solve import IterationCallback
 from .transcription import Transcription
 
 #: Fewest and most knots of the coarse path used for the warm start.
@@ -130,65 +131,18 @@ def smooth_paths(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
     return fine
 
 
-class _Callback(ca.Callback):
-    """IPOPT iteration callback: progress, latest iterate, stop request."""
+def _violation(
+    lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray, ubg: np.ndarray
+) -> Callable[[np.ndarray, np.ndarray], float]:
+    """Largest bound or constraint violation of one round's NLP."""
 
-    def __init__(
-        self,
-        nx: int,
-        ng: int,
-        report: Callable[[Any], None] | None,
-        should_stop: Callable[[], bool] | None,
-        offset: int,
-        start: float,
-    ) -> None:
-        ca.Callback.__init__(self)
-        self.nx, self.ng = nx, ng
-        self.report, self.should_stop = report, should_stop
-        self.offset, self.start = offset, start
-        self.iteration = 0
-        self.last_x: np.ndarray | None = None
-        self.construct("fieldplan_fast_progress", {})
+    def worst(x: np.ndarray, g: np.ndarray) -> float:
+        v = np.max(np.maximum(lbx - x, x - ubx), initial=0.0)
+        if len(g):
+            v = max(v, float(np.max(np.maximum(lbg - g, g - ubg))))
+        return max(float(v), 0.0)
 
-    def get_n_in(self) -> int:
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_name_in(self, i: int) -> str:
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i: int) -> str:
-        return "ret"
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        name = ca.nlpsol_out(i)
-        if name == "f":
-            return ca.Sparsity.scalar()
-        if name in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if name in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg: Any) -> list[int]:
-        self.last_x = np.asarray(arg[0]).ravel().copy()
-        if self.report is not None:
-            from .solve import Progress
-
-            g = np.asarray(arg[2]).ravel()
-            self.report(
-                Progress(
-                    self.offset + self.iteration,
-                    float(arg[1]),
-                    float(np.max(np.abs(g), initial=0.0)),
-                    time.perf_counter() - self.start,
-                )
-            )
-        self.iteration += 1
-        stop = bool(self.should_stop()) if self.should_stop is not None else False
-        return [1 if stop else 0]
+    return worst
 
 
 def fast_ipopt_options(scenario: Scenario) -> dict[str, Any]:
@@ -267,7 +221,15 @@ def solve_fast(
     for rnd in range(settings.max_rounds + 1):
         t0 = time.perf_counter()
         fns, lbg, ubg, _ = problem.functions(scenario, tr.scaling, pairs)
-        cb = _Callback(tr.blocks.total, len(lbg), progress, should_stop, iterations, start)
+        cb = IterationCallback(
+            tr.blocks.total,
+            len(lbg),
+            _violation(tr.lbx, tr.ubx, lbg, ubg),
+            progress,
+            should_stop,
+            offset=iterations,
+            start=start,
+        )
         opts = fast_ipopt_options(scenario)
         opts.update(fns.solver_options())
         opts["iteration_callback"] = cb
@@ -322,54 +284,8 @@ def plan_fast(
     progress: Callable[[Any], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> Any:
-    """Solve with :func:`solve_fast` and package the result as a :class:`~fieldplan.plan.Plan`.
+    """Solve a fast transcription and package the result as a :class:`~fieldplan.plan.Plan`
+    (the same as :func:`fieldplan.solve.solve_transcription`, which calls ``tr.solve``)."""
+    from .solve import solve_transcription
 
-    Mirrors :func:`fieldplan.solve.solve_transcription` (same status map, cost, forces
-    ``F(x[n], v[n])`` and statistics) until ``solve.py`` calls ``tr.solve`` itself.
-    """
-    from .plan import Plan, SolverStats, Status
-    from .solve import _STATUS
-
-    scenario = tr.scenario
-    t1 = time.perf_counter()
-    z, rs, iters, extra = solve_fast(tr, guess, progress, should_stop)
-    solve_time = time.perf_counter() - t1
-    status = _STATUS.get(rs, Status.FAILED)
-    if not np.all(np.isfinite(z)):
-        status = Status.FAILED
-        rs += " (non-finite values in the iterate)"
-        z = np.where(np.isfinite(z), z, 0.0)
-    arrays = tr.unpack(z)
-    commands, horizon = arrays["commands"], arrays["horizon"]
-    cost = float(np.sum(commands**2))
-    if scenario.plan.free_time:
-        cost += scenario.plan.time_weight * horizon
-    extra = dict(extra, method_build_time=tr.build_time, z=None)
-    extra.pop("z")
-    return Plan(
-        status=status,
-        cost=cost,
-        hold=scenario.plan.hold,
-        integrator=scenario.plan.integrator,
-        times=np.linspace(0.0, horizon, tr.n_knots),
-        states=arrays["states"],
-        forces=arrays["forces"],
-        commands=commands,
-        actuators=tr.model.actuators.positions,
-        objects=tuple(
-            {"radius": o.radius, "mass": o.mass, "effective_mass": o.effective_mass}
-            for o in scenario.objects
-        ),
-        solver=SolverStats(
-            name="ipopt/fast",
-            return_status=rs,
-            iterations=iters,
-            build_time=tr.build_time,
-            init_time=guess.time,
-            solve_time=solve_time,
-            constraint_violation=tr.violation(z),
-            extra=extra,
-        ),
-        scenario=scenario.to_dict(),
-        init=guess.init,
-    )
+    return solve_transcription(tr, guess, progress=progress, should_stop=should_stop)

@@ -69,7 +69,8 @@ class GenerateSettings:
         Coils along x and y; the workspace is the grid's footprint, half a pitch around
         the outer coils (as in :mod:`fieldplan.problems`).
     seed
-        Seed of every random choice (also written as ``plan.seed``).
+        Seed of every random choice of the generator (not written to the document: the
+        scenario's own ``plan.seed``, the seed of its RRT initializer, keeps its default).
     kind
         One of :data:`KINDS`.
     radius
@@ -242,7 +243,6 @@ def generate_scenario(settings: GenerateSettings) -> dict[str, Any]:
             "horizon": float(s.horizon),
             "sample_time": float(s.sample_time),
             "safety_margin": float(s.safety_margin),
-            "seed": int(s.seed),
         },
         "objects": objects,
     }

@@ -69,21 +69,44 @@ class ProgressPrinter:
             )
 
 
-class _IterationCallback(ca.Callback):
-    """IPOPT iteration callback: reports progress, keeps the latest iterate, can stop."""
+class IterationCallback(ca.Callback):
+    """IPOPT iteration callback: reports progress, keeps the latest iterate, can stop.
+
+    Parameters
+    ----------
+    nx, ng
+        Sizes of the NLP's variables and constraints.
+    violation
+        ``violation(x, g)``: the largest constraint and bound violation, for the display.
+    report
+        Called with a :class:`Progress` at every iteration.
+    should_stop
+        Polled at every iteration; True stops the solve (``User_Requested_Stop``).
+    offset, start
+        Iteration number and ``perf_counter`` time the display starts from (for solves
+        made of several rounds).
+    """
 
     def __init__(
-        self, tr: Transcription, report: Callable[[Progress], None] | None, should_stop: Any
+        self,
+        nx: int,
+        ng: int,
+        violation: Callable[[np.ndarray, np.ndarray], float],
+        report: Callable[[Progress], None] | None,
+        should_stop: Callable[[], bool] | None,
+        offset: int = 0,
+        start: float | None = None,
     ) -> None:
         ca.Callback.__init__(self)
-        self.tr = tr
-        self.nx = tr.blocks.total
-        self.ng = len(tr.lbg)
+        self.nx = nx
+        self.ng = ng
+        self.violation = violation
         self.report = report
         self.should_stop = should_stop
+        self.offset = offset
         self.iteration = 0
-        self.start = time.perf_counter()
-        self.best_x: np.ndarray | None = None
+        self.start = time.perf_counter() if start is None else start
+        self.last_x: np.ndarray | None = None
         self.construct("fieldplan_progress", {})
 
     def get_n_in(self) -> int:
@@ -111,11 +134,15 @@ class _IterationCallback(ca.Callback):
     def eval(self, arg: Any) -> list[int]:
         x = np.asarray(arg[0]).ravel()
         g = np.asarray(arg[2]).ravel()
-        self.best_x = x.copy()
+        self.last_x = x.copy()
         if self.report is not None:
-            inf = self.tr.violation(x, g)
             self.report(
-                Progress(self.iteration, float(arg[1]), inf, time.perf_counter() - self.start)
+                Progress(
+                    self.offset + self.iteration,
+                    float(arg[1]),
+                    self.violation(x, g),
+                    time.perf_counter() - self.start,
+                )
             )
         self.iteration += 1
         stop = bool(self.should_stop()) if self.should_stop is not None else False
@@ -175,28 +202,36 @@ def solve_transcription(
 ) -> Plan:
     """Solve the NLP from an initial guess with IPOPT and return the Plan."""
     scenario = tr.scenario
-    t0 = time.perf_counter()
-    cb = _IterationCallback(tr, progress, should_stop)
-    opts = ipopt_options(scenario)
-    opts["iteration_callback"] = cb
-    opts.update(solver_options or {})
-    solver = ca.nlpsol("fieldplan", "ipopt", tr.nlp, opts)
-    setup = time.perf_counter() - t0
-    x0 = tr.pack(guess.states, guess.commands, guess.forces, guess.horizon)
-    x0 = np.clip(x0, tr.lbx, tr.ubx)
-    t1 = time.perf_counter()
+    method_extra: dict[str, Any] = {}
     failed_eval = None
-    try:
-        res = solver(x0=x0, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg)
-        z = np.asarray(res["x"]).ravel()
-        stats = solver.stats()
-        rs = str(stats.get("return_status", "unknown"))
-        iters = int(stats.get("iter_count", cb.iteration))
-    except RuntimeError as exc:  # evaluation errors: keep the last iterate
-        failed_eval = str(exc).splitlines()[-1][:200] if str(exc) else "solver error"
-        z = cb.best_x if cb.best_x is not None else x0
-        rs = "Error_In_Step_Computation"
-        iters = cb.iteration
+    if tr.solve is not None:  # the method runs its own solve loop
+        setup = 0.0
+        x0 = None
+        t1 = time.perf_counter()
+        z, rs, iters, method_extra = tr.solve(guess, progress=progress, should_stop=should_stop)
+        z = np.asarray(z, dtype=float).ravel()
+    else:
+        t0 = time.perf_counter()
+        cb = IterationCallback(tr.blocks.total, len(tr.lbg), tr.violation, progress, should_stop)
+        opts = ipopt_options(scenario)
+        opts["iteration_callback"] = cb
+        opts.update(solver_options or {})
+        solver = ca.nlpsol("fieldplan", "ipopt", tr.nlp, opts)
+        setup = time.perf_counter() - t0
+        x0 = np.clip(tr.pack(guess.states, guess.commands, guess.forces, guess.horizon),
+                     tr.lbx, tr.ubx)
+        t1 = time.perf_counter()
+        try:
+            res = solver(x0=x0, lbx=tr.lbx, ubx=tr.ubx, lbg=tr.lbg, ubg=tr.ubg)
+            z = np.asarray(res["x"]).ravel()
+            stats = solver.stats()
+            rs = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", cb.iteration))
+        except RuntimeError as exc:  # evaluation errors: keep the last iterate
+            failed_eval = str(exc).splitlines()[-1][:200] if str(exc) else "solver error"
+            z = cb.last_x if cb.last_x is not None else x0
+            rs = "Error_In_Step_Computation"
+            iters = cb.iteration
     solve_time = time.perf_counter() - t1
     status = _STATUS.get(rs, Status.FAILED)
     if not np.all(np.isfinite(z)):
@@ -218,6 +253,7 @@ def solve_transcription(
     )
     extra: dict[str, Any] = {"setup_time": setup, "method_build_time": tr.build_time}
     extra.update({k: v for k, v in tr.options.items() if not k.startswith("_")})
+    extra.update(method_extra)
     if failed_eval:
         extra["error"] = failed_eval
     return Plan(

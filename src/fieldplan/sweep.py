@@ -91,6 +91,8 @@ class SweepSettings:
     cluster
         Address of a running Dask scheduler (``tcp://host:8786``) to plan on instead of
         local processes.
+    cluster_timeout
+        How long to try to connect to the cluster, s.
 
     Raises
     ------
@@ -113,6 +115,7 @@ class SweepSettings:
     max_iter: int | None = None
     workers: int | None = None
     cluster: str | None = None
+    cluster_timeout: float = 20.0
 
     def __post_init__(self) -> None:
         def fail(key: str, problem: str) -> InputError:
@@ -138,6 +141,9 @@ class SweepSettings:
         ):
             raise fail("--time-limit", f"must be a positive number of seconds, "
                        f"got {self.time_limit!r}")
+        if not (math.isfinite(self.cluster_timeout) and self.cluster_timeout > 0):
+            raise fail("--cluster-timeout", f"must be a positive number of seconds, "
+                       f"got {self.cluster_timeout!r}")
         if self.max_iter is not None and (not _whole(self.max_iter) or self.max_iter < 1):
             raise fail("--max-iter", f"must be a whole number of at least 1, "
                        f"got {self.max_iter!r}")
@@ -629,7 +635,7 @@ def _run_dask(jobs: Sequence[Job], settings: SweepSettings, rec: _Recorder) -> N
         raise InputError(_SOURCE, "--cluster", "needs the distributed package "
                          "(pip install 'dask[distributed]')") from None
     try:
-        client = Client(settings.cluster, timeout="20s")
+        client = Client(settings.cluster, timeout=f"{settings.cluster_timeout}s")
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(_SOURCE, "--cluster", f"cannot connect to {settings.cluster!r}: "
                          f"{_one_line(exc)}") from None

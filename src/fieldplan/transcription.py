@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,7 +116,9 @@ class Transcription:
     build_time: float = 0.0
     pairs: list[tuple[int, int]] = field(default_factory=list)
     options: dict[str, Any] = field(default_factory=dict)
-    force_function: Any = None
+    #: Optional own solve loop of a method: ``solve(guess, progress, should_stop) ->
+    #: (z, return_status, iterations, extra)``; without it the NLP goes to ``nlpsol``.
+    solve: Callable[..., tuple[np.ndarray, str, int, dict[str, Any]]] | None = None
 
     # --------------------------------------------------------------- packing
 

@@ -40,10 +40,10 @@ _EPILOG = (
     f"""\
 default plant (the model mismatch is on unless --no-mismatch or --ideal):
   --mismatch {CLI_MISMATCH.describe()}
-      c=+10 % and b=+5 % relative field-constant errors (b +5 % alone weakens a coil's
-      peak force by ~22 %), c_spread=5 % per-ball spread drawn per run, damping 0.031 N s/m
-      (the reference simulation's 0.25 N s/m for a 20 mm ball scaled by volume to 10 mm),
-      rolling resistance C_rr=0.002
+      c=+5 % and b=+2 % relative field-constant errors (b +2 % alone weakens a coil's
+      peak force by ~9 %), c_spread=5 % per-ball spread drawn per run, viscous damping
+      0.01 N s/m (a decay time m_e/d of about 0.6 s for a 10 mm ball), rolling resistance
+      C_rr=0.002. A harsher plant: --mismatch c=0.1,b=0.05,damping=0.031
   --noise {CLI_NOISE:g} m (camera, per axis)   --delay {CLI_DELAY} sample(s)
 
 mismatch names (--mismatch sets only the names it gives; the others keep the default

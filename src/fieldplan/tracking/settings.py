@@ -12,20 +12,22 @@ Two sets of plant defaults exist:
   ============  =========  ==================================================================
   name          CLI value  meaning and reason
   ============  =========  ==================================================================
-  ``c``         +0.10      plant field strength ``c`` is 10 % above the planner's model: the
-                           fitted ``c`` of magman-parameters.md is of medium confidence and was
-                           fitted for a 20 mm ball, then scaled by volume.
-  ``b``         +0.05      plant length constant ``b`` 5 % above the model. Near a coil the
-                           force goes like ``b^-5``, so this alone weakens the peak force by
-                           ~22 %; with ``c`` the net peak is ~14 % weaker and the field shape
-                           differs, not just its scale.
+  ``c``         +0.05      plant field strength ``c`` is 5 % above the planner's model: the
+                           fitted ``c`` of magman-parameters.md is of medium confidence (fitted
+                           for a 20 mm ball, then scaled by volume).
+  ``b``         +0.02      plant length constant ``b`` 2 % above the model (``b`` comes from
+                           the group's code with high confidence). Near a coil the force goes
+                           like ``b^-5``, so even this weakens the peak force by ~9 %; with
+                           ``c`` the net peak is ~5 % weaker and the field shape differs.
   ``c_spread``  0.05       per-ball relative standard deviation of ``c``, drawn for every run
                            from the seed (balls and their magnetization differ); it is what
                            makes the envelope of ``--runs K`` more than camera noise.
-  ``damping``   0.031      viscous damping, N s/m: the 0.25 N s/m of the reference simulation
-                           (20 mm ball, low confidence) scaled by ball volume to 10 mm,
-                           0.25 / 8, so that the damping rate ``d / m_e`` (~5 1/s) is the same,
-                           as ``c`` was scaled to keep the acceleration capability.
+  ``damping``   0.01       viscous damping, N s/m: a decay time ``m_e / d`` of ~0.6 s for a
+                           10 mm ball. The only public figure, 0.25 N s/m in the reference
+                           simulation of a 20 mm ball, is flagged there as a placeholder;
+                           scaled by volume it would be 0.031 N s/m (decay time 0.19 s, a ball
+                           that barely coasts), which is kept as the "harsh" setting
+                           ``--mismatch c=0.1,b=0.05,damping=0.031``.
   ``rolling``   0.002      rolling resistance coefficient (force ``C_rr m g`` against the
                            motion); small, as for a hardened steel ball on a hard flat top.
   noise         0.2 mm     standard deviation of the camera position measurement, per axis.
@@ -292,7 +294,7 @@ class TrackSettings:
 #: An ideal plant: no mismatch, no noise, no delay.
 IDEAL = PlantSettings()
 #: Defaults of ``fieldplan track`` (see the module docstring for the reasons).
-CLI_MISMATCH = Mismatch(c=0.10, b=0.05, c_spread=0.05, damping=0.03125, rolling=0.002)
+CLI_MISMATCH = Mismatch(c=0.05, b=0.02, c_spread=0.05, damping=0.01, rolling=0.002)
 CLI_NOISE = 0.0002
 CLI_DELAY = 1
 
