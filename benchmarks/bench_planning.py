@@ -24,75 +24,32 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
-PITCH = 0.025
+from fieldplan import problems
+from fieldplan.scenario import Scenario
 
-#: name -> (balls M, grid side, horizon T s, knots N)
-CASES: dict[str, tuple[int, int, float, int]] = {
-    "single": (1, 8, 1.0, 101),
-    "m2": (2, 8, 2.0, 201),
-    "m4": (4, 8, 2.0, 201),
-    "m8": (8, 8, 2.0, 201),
-    "m8-n51": (8, 8, 2.0, 51),
-    "m8-n101": (8, 8, 2.0, 101),
-    "m8-n401": (8, 8, 2.0, 401),
-    "m16": (16, 12, 4.0, 401),
-    "m32": (32, 16, 6.0, 601),
+#: name -> (scenario from the shared problem library, initializer or None for ``--init``)
+CASES: dict[str, tuple[Callable[[], Scenario], str | None]] = {
+    "single": (lambda: problems.single_ball(), None),
+    "m2": (lambda: problems.swap_line(2, grid=(8, 8), horizon=2.0, sample_time=0.01), None),
+    "m4": (lambda: problems.border_swap(4), None),
+    "m8": (lambda: problems.rearrange8(), None),
+    "m8-rrt": (lambda: problems.rearrange8(), "rrt"),
+    "m8-n51": (lambda: problems.rearrange8(sample_time=2.0 / 50), None),
+    "m8-n101": (lambda: problems.rearrange8(sample_time=2.0 / 100), None),
+    "m8-n401": (lambda: problems.rearrange8(sample_time=2.0 / 400), None),
+    "m16": (lambda: problems.border_swap(16, grid=(12, 12), horizon=4.0), None),
+    "m32": (lambda: problems.border_swap(32, grid=(16, 16), horizon=6.0), None),
 }
 METHODS = ("fast", "baseline")
 
 
-def border_swap(m: int, grid: int) -> tuple[list[list[float]], list[list[float]]]:
-    """``m`` balls on the border of the coil square, each moving to the opposite side.
-
-    ``m / 4`` balls per side (``m = 1, 2``: bottom (and top) only), at the same offsets on
-    every side, as in ``examples/rearrange8.toml``: the bottom and top balls swap
-    head-on, so do the left and right ones.
-    """
-    side = (grid - 1) * PITCH
-    if m == 1:
-        return [[0.0, side / 2]], [[side, side / 2]]
-    per = max(m // 4, 1)
-    if per == 1:
-        offs = [side / 2]
-    else:
-        offs = [PITCH + (side - 2 * PITCH) * i / (per - 1) for i in range(per)]
-    starts: list[list[float]] = []
-    goals: list[list[float]] = []
-    sides = ["bottom", "top"] if m == 2 else ["bottom", "right", "top", "left"]
-    for s in sides:
-        for i, o in enumerate(offs):
-            oo = offs[-1 - i] if s in ("top", "left") else o
-            if s == "bottom":
-                starts.append([oo, 0.0])
-                goals.append([oo, side])
-            elif s == "top":
-                starts.append([oo, side])
-                goals.append([oo, 0.0])
-            elif s == "right":
-                starts.append([side, oo])
-                goals.append([0.0, oo])
-            else:
-                starts.append([0.0, oo])
-                goals.append([side, oo])
-    return starts[:m], goals[:m]
-
-
-def case_document(name: str) -> dict[str, Any]:
-    """The scenario document of a benchmark case (deterministic)."""
-    m, grid, horizon, n = CASES[name]
-    starts, goals = border_swap(m, grid)
-    return {
-        "name": name,
-        "platform": {
-            "preset": "magman",
-            "grid": [grid, grid],
-            "workspace": [[-PITCH / 2] * 2, [(grid - 0.5) * PITCH] * 2],
-        },
-        "objects": [{"start": s, "goal": g} for s, g in zip(starts, goals, strict=True)],
-        "plan": {"horizon": horizon, "sample_time": horizon / (n - 1), "init": "linear"},
-    }
+def case_scenario(name: str, init: str) -> Scenario:
+    """The scenario of a benchmark case (deterministic), with its initializer."""
+    make, case_init = CASES[name]
+    return make().with_plan(init=case_init or init)
 
 
 def _peak_memory() -> float:
@@ -111,12 +68,11 @@ def _peak_memory() -> float:
 def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     """Build, initialize and solve one case with one method (in this process)."""
     from fieldplan.model import build_model
-    from fieldplan.scenario import scenario_from_dict
     from fieldplan.solve import make_guess, solve_transcription
     from fieldplan.transcription import build_transcription
     from fieldplan.verify import verify_plan
 
-    s = scenario_from_dict(case_document(name), source=name).with_plan(init=init, method=method)
+    s = case_scenario(name, init).with_plan(method=method)
     t0 = time.perf_counter()
     model = build_model(s)
     tr = build_transcription(s, model, method)
@@ -132,6 +88,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     return {
         "case": name,
         "method": method,
+        "init": s.plan.init,
         "M": s.n_objects,
         "N": s.plan.n_knots,
         "A": model.actuators.count,
@@ -160,6 +117,25 @@ def _run_subprocess(name: str, method: str, init: str, timeout: float) -> dict[s
     return {"case": name, "method": method, "status": f"error: {err[:120]}"}
 
 
+def _read_rows(path: Path) -> dict[str, dict[str, Any]]:
+    """Baseline rows of an earlier ``results.csv``, by case (numbers parsed)."""
+    out: dict[str, dict[str, Any]] = {}
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            if r["method"] != "baseline" or not r.get("total_s"):
+                continue
+            row: dict[str, Any] = dict(r)
+            for k in ("M", "N", "A", "repeats", "iterations"):
+                row[k] = int(float(r[k]))
+            for k in ("build_s", "init_s", "solve_s", "total_s", "peak_mib", "cost"):
+                row[k] = float(r[k])
+            row["verified"] = r["verified"] == "True"
+            row.pop("speedup", None)
+            row.pop("cost_gap", None)
+            out[r["case"]] = row
+    return out
+
+
 def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in runs if "total_s" in r]
     if not ok:
@@ -173,7 +149,7 @@ def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 COLUMNS = [
-    "case", "method", "M", "N", "A", "repeats", "build_s", "init_s", "solve_s", "total_s",
+    "case", "method", "init", "M", "N", "A", "repeats", "build_s", "init_s", "solve_s", "total_s",
     "iterations", "peak_mib", "cost", "cost_gap", "speedup", "verified", "status",
 ]
 
@@ -216,7 +192,8 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, command: str) -> None:
         done = [r for r in rows if r["method"] == method and "total_s" in r]
         by_m = sorted((r["M"], r["total_s"]) for r in done if not r["case"].startswith("m8-")
                       and not (r["M"] == 8 and r["N"] != 201))
-        by_n = sorted((r["N"], r["total_s"]) for r in done if r["M"] == 8)
+        by_n = sorted((r["N"], r["total_s"]) for r in done
+                      if r["case"] == "m8" or r["case"].startswith("m8-n"))
         if by_m:
             ax_m.loglog(*zip(*by_m, strict=True), "o-", label=method)
         if by_n:
@@ -243,6 +220,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--skip-baseline-above", type=int, default=None, metavar="M",
                     help="do not run the baseline for more than M balls")
     ap.add_argument("--timeout", type=float, default=3600.0, help="per run, s")
+    ap.add_argument("--baseline-from", type=Path, default=None, metavar="CSV",
+                    help="take the baseline rows from an earlier results.csv instead of "
+                    "running them (marked in the status column)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
@@ -257,19 +237,26 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     for m in methods:
         if m not in METHODS:
             ap.error(f"unknown method {m!r} (known: {', '.join(METHODS)})")
+    reused = _read_rows(args.baseline_from) if args.baseline_from else {}
     rows: list[dict[str, Any]] = []
     for c in cases:
         base_total = base_cost = None
         for method in sorted(methods, key=lambda m: m != "baseline"):
-            mm = CASES[c][0]
+            sc = case_scenario(c, args.init)
+            mm = sc.n_objects
             if method == "baseline" and args.skip_baseline_above is not None \
                     and mm > args.skip_baseline_above:
-                rows.append({"case": c, "method": method, "M": mm, "N": CASES[c][3],
+                rows.append({"case": c, "method": method, "init": sc.plan.init, "M": mm,
+                             "N": sc.plan.n_knots,
                              "status": f"skipped (M > {args.skip_baseline_above})"})
                 continue
-            runs = [_run_subprocess(c, method, args.init, args.timeout)
-                    for _ in range(args.repeat)]
-            row = _median_row(runs)
+            if method == "baseline" and c in reused:
+                row = dict(reused[c])
+                row["status"] = f"{row['status']} (from {args.baseline_from})"
+            else:
+                runs = [_run_subprocess(c, method, args.init, args.timeout)
+                        for _ in range(args.repeat)]
+                row = _median_row(runs)
             if method == "baseline" and "total_s" in row:
                 base_total, base_cost = row["total_s"], row["cost"]
             if "total_s" in row and base_total is not None:

@@ -9,7 +9,8 @@ of another length) and arbitrary text and bytes; the command line ``fieldplan ch
 the same kind of file into one line on stderr and exit code 2.
 
 Inputs that broke the contract once (integers too large for a float, a horizon that
-overflows the knot count, a line break inside an unknown key) are kept as regression cases.
+overflows the knot count, a line break inside an unknown key, a workspace derived from grid
+and pitch that is infinite) are kept as regression cases.
 """
 
 from __future__ import annotations
@@ -44,12 +45,6 @@ PROPS = settings(max_examples=int(os.environ.get("FIELDPLAN_PROPERTY_EXAMPLES", 
 # The contract
 
 
-def _known_break(exc: BaseException, loaded: bool = False) -> str | None:
-    """Name of a known, reported defect of scenario.py that ``exc`` is; none remain (the
-    three found by these tests are fixed and kept below as regression cases)."""
-    return None
-
-
 #: What ``str.splitlines`` breaks lines at.
 _LINE_BREAKS = "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 
@@ -58,33 +53,20 @@ def _breaks_line(text: str) -> bool:
     return any(ch in text for ch in _LINE_BREAKS)
 
 
-#: Defects found by these tests, by name (see the module docstring).
-
-
 def check_contract(read: Any, source: str) -> Scenario | None:
     """Call ``read()``; it must return a usable Scenario or raise a one-line InputError
-    naming ``source``. Returns the scenario (None after an InputError or a known break)."""
+    naming ``source``. Returns the scenario (None after an InputError)."""
     try:
         scenario = read()
     except InputError as exc:
-        if _known_break(exc):
-            return None
         msg = str(exc)
         assert not _breaks_line(msg), f"message of more than one line: {msg!r}"
         assert source in msg, f"message does not name {source!r}: {msg!r}"
         assert exc.source == source
         assert msg.strip() == msg and exc.problem
         return None
-    except Exception as exc:
-        if _known_break(exc):
-            return None
-        raise
-    try:
-        _check_usable(scenario, source)
-    except Exception as exc:  # an InputError here too: what loaded must load again
-        if _known_break(exc, loaded=True):
-            return None
-        raise
+    # outside the try: an InputError here is a failure too (what loaded must load again)
+    _check_usable(scenario, source)
     return scenario
 
 
@@ -349,7 +331,7 @@ def test_a_missing_file_and_a_folder_fail_in_one_line(folder):
 
 
 # --------------------------------------------------------------------------------------
-# The known breaks (reported to the owner of scenario.py); strict: they must flip when fixed
+# Inputs that broke the contract once (regression cases)
 
 _GOOD = generate_scenario(GenerateSettings(objects=2, grid=(4, 4), seed=3))
 
@@ -364,6 +346,8 @@ BREAKS = {
     "integer-too-large-for-float": _with(("objects", 0, "radius"), 10**400),
     "n_knots-overflow": _with(("plan", "horizon"), 1e308),
     "line-break-in-key": _with(("plan", "a\nb"), 1),
+    # the "is too large" message of an integer setting formats it as a float
+    "integer-setting-too-large-for-float": _with(("plan", "max_iter"), 10**400),
     # no preset and no workspace: the workspace derived from grid and pitch is infinite
     "infinite-default-workspace": {
         **_with(("platform",), {"grid": [8, 8], "pitch": 1e308}),
@@ -434,7 +418,8 @@ def test_check_accepts_a_generated_file(tmp_path):
     assert res.stderr == ""
 
 
-@pytest.mark.parametrize("name", ["integer-too-large-for-float", "n_knots-overflow"])
+@pytest.mark.parametrize("name", ["integer-too-large-for-float", "n_knots-overflow",
+                                  "integer-setting-too-large-for-float"])
 def test_check_on_a_former_break_gives_one_line(tmp_path, name):
     path = tmp_path / f"{name}.toml"
     path.write_text(to_toml(BREAKS[name]))

@@ -24,13 +24,13 @@ Rows of ``g`` (full problem, every pair): ``dynamics``/``force`` rows stage by s
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from .model import Model, discrete_step
+from .model import Model, MonopoleField, discrete_step
 from .notation import pair_indices
 from .scenario import Scenario
 from .transcription import (
@@ -62,6 +62,10 @@ class FastSettings:
     smooth
         Also smooth the bent paths by a positions-only NLP (measured: often a worse local
         optimum, off by default).
+    coils
+        Coil locality: first solve with each ball seeing only its ``coils`` nearest coils
+        at each stage (chosen on the current iterate), then polish with every coil,
+        warm-started, so that the plan solves the exact model. 0: every coil throughout.
     """
 
     screen_pairs: bool = True
@@ -69,6 +73,7 @@ class FastSettings:
     max_rounds: int = 4
     bend: float = 0.5
     smooth: bool = False
+    coils: int = 16
 
 
 # ------------------------------------------------------------------------ kernels
@@ -78,9 +83,11 @@ class FastSettings:
 class _Kernel:
     """A per-stage function with its Jacobian and Lagrangian-Hessian kernels.
 
-    ``value(w) -> rows``, ``jac(w) -> nz``, ``hess(w, lam) -> nz`` where ``w`` are the
-    stage's local variables; ``jac_rows/jac_cols`` and ``hess_rows/hess_cols`` give the
-    local position of every nonzero (the Hessian keeps the upper triangle only).
+    ``value(w, q) -> rows``, ``jac(w, q) -> nz``, ``hess(w, lam, q) -> nz`` where ``w`` are
+    the stage's local variables and ``q`` constant parameters of the application (e.g. the
+    positions of the coils a ball sees; empty for most kernels); ``jac_rows/jac_cols`` and
+    ``hess_rows/hess_cols`` give the local position of every nonzero (the Hessian keeps the
+    upper triangle only).
     """
 
     value: ca.Function
@@ -93,8 +100,9 @@ class _Kernel:
     hess_cols: np.ndarray
 
 
-def _make_kernel(name: str, w: ca.SX, rows: ca.SX) -> _Kernel:
-    """Value, Jacobian nonzeros and upper-triangular Hessian nonzeros of ``rows(w)``."""
+def _make_kernel(name: str, w: ca.SX, rows: ca.SX, q: ca.SX | None = None) -> _Kernel:
+    """Value, Jacobian nonzeros and upper-triangular Hessian nonzeros of ``rows(w; q)``."""
+    q = ca.SX.sym("q", 0, 1) if q is None else q
     lam = ca.SX.sym("lam", rows.numel())
     jac = ca.jacobian(rows, w)
     jsp = jac.sparsity()
@@ -103,9 +111,11 @@ def _make_kernel(name: str, w: ca.SX, rows: ca.SX) -> _Kernel:
     hsp = hess.sparsity()
     hr, hc = hsp.get_triplet()
     return _Kernel(
-        value=ca.Function(f"{name}_g", [w], [rows]),
-        jac=ca.Function(f"{name}_j", [w], [jac.nz[:] if jsp.nnz() else ca.SX(0, 1)]),
-        hess=ca.Function(f"{name}_h", [w, lam], [hess.nz[:] if hsp.nnz() else ca.SX(0, 1)]),
+        value=ca.Function(f"{name}_g", [w, q], [rows]),
+        jac=ca.Function(f"{name}_j", [w, q], [jac.nz[:] if jsp.nnz() else ca.SX(0, 1)]),
+        hess=ca.Function(
+            f"{name}_h", [w, lam, q], [hess.nz[:] if hsp.nnz() else ca.SX(0, 1)]
+        ),
         n_rows=rows.numel(),
         jac_rows=np.asarray(jr, dtype=np.int64),
         jac_cols=np.asarray(jc, dtype=np.int64),
@@ -201,6 +211,65 @@ def _stage_kernel(
     return _make_kernel("stage", ca.vertcat(*parts), _vcat(rows)), labels
 
 
+def _local_stage_kernel(
+    scenario: Scenario, model: Model, scaling: Scaling, free_time: bool, coils: int
+) -> tuple[_Kernel, list[tuple[str, int]]]:
+    """Eq. (12) with eq. (20) restricted to ``coils`` nearby coils per ball (coil locality).
+
+    The monopole force (eq. 19) decays like ``r^-5``, so at each stage ball ``j`` only sees
+    its ``coils`` nearest coils: local variables ``w = [x[n], x[n+1], v_j,slot (M * K), (T)]``
+    where the slots are global commands chosen per stage, and the parameter ``q`` holds the
+    positions of the slot coils (``M * K * D``). Only for ``hold = "force"`` and the
+    monopole field; the rows are those of :func:`_stage_kernel`, in the same order.
+    """
+    p = scenario.plan
+    n, m, d = p.n_knots, scenario.n_objects, scenario.dim
+    field_ = model.field
+    nx = m * 2 * d
+    xk = ca.SX.sym("xk", nx)
+    xk1 = ca.SX.sym("xk1", nx)
+    vk = ca.SX.sym("vk", m * coils)
+    q = ca.SX.sym("q", m * coils * d)
+    parts = [xk, xk1, vk]
+    if free_time:
+        t = ca.SX.sym("T")
+        parts.append(t)
+        h: Any = t / (n - 1)
+    else:
+        h = p.sample_time
+    xs = scaling.state_scale(d)
+    rows: list[Any] = []
+    labels: list[tuple[str, int]] = []
+    for j in range(m):
+        sl = slice(j * 2 * d, (j + 1) * 2 * d)
+        x0 = xk[sl] * ca.DM(xs)
+        x1 = xk1[sl] * ca.DM(xs)
+        me = model.bodies[j].effective_mass
+        pos = ca.reshape(q[j * coils * d : (j + 1) * coils * d], d, coils)  # (D, K)
+        diff = pos - ca.repmat(x0[0::2], 1, coils)
+        r2 = ca.sum1(diff * diff) + float(field_.b[j]) ** 2  # type: ignore[attr-defined]
+        wgt = float(field_.c[j]) / r2**3  # type: ignore[attr-defined]
+        force = ca.mtimes(diff, (wgt * vk[j * coils : (j + 1) * coils].T).T)  # eq. (18)
+        for ax in range(d):
+            pos0, vel0, pos1, vel1 = x0[2 * ax], x0[2 * ax + 1], x1[2 * ax], x1[2 * ax + 1]
+            if p.integrator == "rk4":
+                rows.append((pos1 - pos0 - h / 2 * (vel0 + vel1)) / scaling.position)
+            else:
+                rows.append((pos1 - pos0 - h * vel0) / scaling.position)
+            labels.append(("dynamics", j))
+            rows.append((me * (vel1 - vel0) / h - force[ax]) / scaling.force[j])
+            labels.append(("force", j))
+    return _make_kernel("stage_local", ca.vertcat(*parts), _vcat(rows), q), labels
+
+
+def nearest_coils(actuators: np.ndarray, positions: np.ndarray, count: int) -> np.ndarray:
+    """``(..., count)`` indices of the ``count`` coils nearest to ``positions (..., D)``,
+    sorted by coil index."""
+    d2 = np.sum((positions[..., None, :] - actuators) ** 2, axis=-1)
+    idx = np.argpartition(d2, count - 1, axis=-1)[..., :count]
+    return np.sort(idx, axis=-1)
+
+
 def _collision_kernel(
     scenario: Scenario, scaling: Scaling, pairs: list[tuple[int, int]]
 ) -> _Kernel:
@@ -243,6 +312,7 @@ class _Group:
     var_index: np.ndarray  # (count, n_local) global indices of w per application
     row_offset: np.ndarray  # (count,) first g row of each application
     lam_from: str  # how multipliers are taken: rows of g
+    param: np.ndarray | None = None  # (count, n_q) constant parameters per application
 
     @property
     def count(self) -> int:
@@ -305,15 +375,16 @@ class _NLPFunctions:
         for grp in groups:
             k = grp.kernel
             w = _gather(z, grp.var_index)
-            g_parts.append(ca.vec(_apply(k.value, grp.count, [w])))
+            q = ca.DM(grp.param.T) if grp.param is not None else ca.DM(0, grp.count)
+            g_parts.append(ca.vec(_apply(k.value, grp.count, [w, q])))
             rows_local = grp.row_offset[:, None] + np.arange(k.n_rows)[None, :]
             lam = _gather(lam_g, rows_local)
             if len(k.jac_rows):
-                j_vals.append(ca.vec(_apply(k.jac, grp.count, [w])))
+                j_vals.append(ca.vec(_apply(k.jac, grp.count, [w, q])))
                 j_rows.append((grp.row_offset[:, None] + k.jac_rows[None, :]).ravel())
                 j_cols.append(grp.var_index[:, k.jac_cols].ravel())
             if len(k.hess_rows):
-                h_vals.append(ca.vec(_apply(k.hess, grp.count, [w, lam])))
+                h_vals.append(ca.vec(_apply(k.hess, grp.count, [w, lam, q])))
                 hr = grp.var_index[:, k.hess_rows].ravel()
                 hc = grp.var_index[:, k.hess_cols].ravel()
                 h_rows.append(np.minimum(hr, hc))
@@ -379,6 +450,32 @@ class FastProblem:
     stage_labels: list[tuple[str, int]]
     settings: FastSettings
     _collision_kernels: dict[tuple[tuple[int, int], ...], _Kernel]
+    _local_kernels: dict[int, _Kernel] = field(default_factory=dict)
+
+    def local_coils_supported(self, scenario: Scenario, model: Model) -> bool:
+        """Coil locality needs the monopole field and a force held over each step."""
+        return scenario.plan.hold == "force" and isinstance(model.field, MonopoleField)
+
+    def local_stage_group(
+        self, scenario: Scenario, model: Model, scaling: Scaling, slots: np.ndarray
+    ) -> _Group:
+        """The dynamics rows with ball ``j`` at stage ``n`` seeing the coils
+        ``slots[n, j, :]`` only (``slots (N-1, M, K)``, see :func:`nearest_coils`)."""
+        lay = self.layout
+        nst, m, k = slots.shape
+        if k not in self._local_kernels:
+            self._local_kernels[k], _ = _local_stage_kernel(
+                scenario, model, scaling, lay.free_time, k
+            )
+        stages = np.arange(nst)
+        v_idx = lay.blocks.offsets["V"] + stages[:, None] * lay.a + slots.reshape(nst, m * k)
+        var_index = np.hstack(
+            [lay.x_index(stages), lay.x_index(stages + 1), v_idx, lay.t_index(nst)]
+        )
+        # q of one stage: ball by ball, coil by coil, x y (a (D, K) block per ball)
+        param = model.actuators.positions[slots].reshape(nst, -1)
+        kern = self._local_kernels[k]
+        return _Group(kern, var_index, self.stage_group.row_offset, "g", param)
 
     def collision_group(
         self, scenario: Scenario, scaling: Scaling, pairs: list[tuple[int, int]], row0: int
@@ -399,12 +496,18 @@ class FastProblem:
         )
 
     def functions(
-        self, scenario: Scenario, scaling: Scaling, pairs: list[tuple[int, int]]
+        self,
+        scenario: Scenario,
+        scaling: Scaling,
+        pairs: list[tuple[int, int]],
+        stage: _Group | None = None,
     ) -> tuple[_NLPFunctions, np.ndarray, np.ndarray, list[tuple[str, int, tuple[int, ...]]]]:
-        """The NLP with collision rows for ``pairs`` only: functions, ``lbg``, ``ubg``, labels."""
+        """The NLP with collision rows for ``pairs`` only: functions, ``lbg``, ``ubg``, labels.
+
+        ``stage`` replaces the dynamics rows (e.g. by :meth:`local_stage_group`)."""
         lay = self.layout
         n = lay.n
-        stage = self.stage_group
+        stage = stage or self.stage_group
         n_dyn = stage.count * stage.kernel.n_rows
         labels: list[tuple[str, int, tuple[int, ...]]] = [
             (grp, k, (j,)) for k in range(n - 1) for grp, j in self.stage_labels

@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from .initializers import InitialGuess, states_from_positions
+from .fast import nearest_coils
 from .notation import pair_indices
 from .scenario import Scenario
 from .solve import IterationCallback
@@ -145,6 +146,42 @@ def _violation(
     return worst
 
 
+#: IPOPT options of the warm-started rounds (after added pairs, or the exact-field polish).
+WARM_OPTIONS: dict[str, Any] = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.mu_init": 1e-4,
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+}
+
+
+def _row_keys(labels: list[tuple[str, int, tuple[int, ...]]]) -> list[Any]:
+    """A key per constraint row that is the same row in another round's NLP."""
+    seen: dict[Any, int] = {}
+    out = []
+    for lab in labels:
+        c = seen.get(lab, 0)
+        seen[lab] = c + 1
+        out.append((lab, c))
+    return out
+
+
+def local_force_error(tr: Transcription, z: np.ndarray, slots: np.ndarray) -> float:
+    """Largest force of the coils left out by coil locality, relative to the peak force
+    of one coil (the unit of ``verify.TOLERANCES["force_rel"]``)."""
+    arrays = tr.unpack(z)
+    exact = arrays["forces"]  # (N-1, M, D), every coil
+    field_ = tr.model.field
+    pos = arrays["states"][:-1, :, 0::2]
+    coil = tr.model.actuators.positions[slots]  # (N-1, M, K, D)
+    diff = coil - pos[:, :, None, :]
+    r2 = np.sum(diff * diff, axis=-1) + field_.b[None, :, None] ** 2  # type: ignore[attr-defined]
+    wgt = field_.c[None, :, None] / r2**3  # type: ignore[attr-defined]
+    v = np.take_along_axis(arrays["commands"][:, None, :], slots, axis=2)
+    near = np.einsum("nmkd,nmk->nmd", diff, wgt * v)
+    return float(np.max(np.abs(exact - near) / tr.scaling.force[None, :, None]))
+
+
 def fast_ipopt_options(scenario: Scenario) -> dict[str, Any]:
     """IPOPT options of the fast method (the baseline's, MUMPS without its own scaling)."""
     from .solve import ipopt_options
@@ -215,12 +252,27 @@ def solve_fast(
         pairs = screen_pairs(scenario, tr.unpack(z)["states"][..., 0::2], dist)
     else:
         pairs = list(all_pairs)
+    model = tr.model
+    n_coils = settings.coils
+    local = (
+        0 < n_coils < model.actuators.count and problem.local_coils_supported(scenario, model)
+    )
     lam_x: np.ndarray | None = None
+    lam_g: dict[Any, float] = {}
     iterations = 0
     status = "unknown"
-    for rnd in range(settings.max_rounds + 1):
+    extra["coils"] = []
+    extra["round_iterations"] = []
+    extra["round_time"] = []
+    for rnd in range(settings.max_rounds + 2):
         t0 = time.perf_counter()
-        fns, lbg, ubg, _ = problem.functions(scenario, tr.scaling, pairs)
+        stage = None
+        if local:
+            pos = tr.unpack(z)["states"][:-1, :, 0::2]
+            slots = nearest_coils(model.actuators.positions, pos, n_coils)
+            stage = problem.local_stage_group(scenario, model, tr.scaling, slots)
+        fns, lbg, ubg, labels = problem.functions(scenario, tr.scaling, pairs, stage)
+        keys = _row_keys(labels)
         cb = IterationCallback(
             tr.blocks.total,
             len(lbg),
@@ -234,20 +286,20 @@ def solve_fast(
         opts.update(fns.solver_options())
         opts["iteration_callback"] = cb
         if rnd > 0:
-            opts["ipopt.warm_start_init_point"] = "yes"
-            opts["ipopt.mu_init"] = 1e-4
-            opts["ipopt.warm_start_bound_push"] = 1e-6
-            opts["ipopt.warm_start_mult_bound_push"] = 1e-6
+            opts.update(WARM_OPTIONS)
         opts.update(solver_options or {})
         solver = ca.nlpsol("fieldplan_fast", "ipopt", {"x": fns.z, "f": fns.f, "g": fns.g}, opts)
         extra["setup_time"] += time.perf_counter() - t0
         args: dict[str, Any] = {"x0": z, "lbx": tr.lbx, "ubx": tr.ubx, "lbg": lbg, "ubg": ubg}
         if lam_x is not None:
             args["lam_x0"] = lam_x
+            args["lam_g0"] = np.array([lam_g.get(k, 0.0) for k in keys])
+        it0, t1 = iterations, time.process_time()
         try:
             res = solver(**args)
             z = np.asarray(res["x"]).ravel()
             lam_x = np.asarray(res["lam_x"]).ravel()
+            lam_g = dict(zip(keys, np.asarray(res["lam_g"]).ravel(), strict=True))
             st = solver.stats()
             status = str(st.get("return_status", "unknown"))
             iterations += int(st.get("iter_count", cb.iteration))
@@ -259,21 +311,32 @@ def solve_fast(
             status = "Error_In_Step_Computation"
             iterations += cb.iteration
         extra["rounds"] = rnd + 1
+        extra["round_iterations"].append(iterations - it0)
+        extra["round_time"].append(time.process_time() - t1)
         extra["pairs"].append(len(pairs))
-        if status == "User_Requested_Stop" or len(pairs) == len(all_pairs):
+        extra["coils"].append(n_coils if local else model.actuators.count)
+        if status == "User_Requested_Stop":
             break
         # every pair on the solution: add the violated ones (and those near contact)
-        pos = tr.unpack(z)["states"][..., 0::2]
-        c = _clearances(scenario, pos)
-        have = set(pairs)
-        tol = 1e-9
-        new = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < tol and pr not in have]
+        new: list[tuple[int, int]] = []
+        if len(pairs) < len(all_pairs):
+            pos = tr.unpack(z)["states"][..., 0::2]
+            c = _clearances(scenario, pos)
+            have = set(pairs)
+            tol = 1e-9
+            new = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < tol and pr not in have]
+            if new:
+                near = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < dist / 2]
+                pairs = sorted(have | set(new) | set(near), key=all_pairs.index)
+                if rnd + 1 >= settings.max_rounds:
+                    pairs = list(all_pairs)
+        if local and not new:
+            # the dropped coils, with the exact field (eq. 19) on the solution
+            extra["local_force_error"] = local_force_error(tr, z, slots)
+            local = False  # polish: the exact model, warm-started
+            continue
         if not new:
             break
-        near = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < dist / 2]
-        pairs = sorted(have | set(new) | set(near), key=all_pairs.index)
-        if rnd + 1 == settings.max_rounds:
-            pairs = list(all_pairs)
     return z, status, iterations, extra
 
 

@@ -63,15 +63,20 @@ class PlatformSpec:
         Lower and upper bound of every actuator command.
     preset
         Name of the preset that filled the defaults, if any.
+    actuators
+        An explicit list of actuator positions (any layout: hexagonal, sparse, two
+        planes in 3D) instead of a grid; then ``grid`` is None and ``pitch`` defaults to
+        the median nearest-neighbour spacing.
     """
 
-    grid: tuple[int, int]
+    grid: tuple[int, int] | None
     pitch: float
     origin: tuple[float, ...]
     workspace_lower: tuple[float, ...]
     workspace_upper: tuple[float, ...]
     command_bounds: tuple[float, float] = (0.0, 1.0)
     preset: str | None = None
+    actuators: tuple[tuple[float, ...], ...] | None = None
 
     @property
     def dim(self) -> int:
@@ -101,6 +106,7 @@ class FieldSpec:
     model: str
     c: float
     b: float
+    params: Mapping[str, Any] = field(default_factory=dict, compare=True)
 
 
 @dataclass(frozen=True)
@@ -121,6 +127,13 @@ class ObjectSpec:
         Field constants for this object (default: those of the field).
     rolling
         A rolling ball has effective mass ``7/5 m`` (paper eq. 16); otherwise ``m``.
+    body
+        Dynamics: ``"rolling"`` (default), ``"point"`` (mass ``m``), ``"drag"``
+        (``m x'' = F - drag x'``) or ``"overdamped"`` (``drag x' = F``, no mass).
+    drag
+        Viscous drag coefficient ``gamma``, N s/m (``drag`` and ``overdamped`` bodies).
+    field
+        Per-object parameters of a field model other than the monopole.
     """
 
     radius: float
@@ -133,11 +146,53 @@ class ObjectSpec:
     c: float
     b: float
     rolling: bool = True
+    body: str = "rolling"
+    drag: float = 0.0
+    field: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def effective_mass(self) -> float:
         """``7/5 m`` for a rolling ball, ``m`` otherwise (paper eq. 16)."""
-        return 1.4 * self.mass if self.rolling else self.mass
+        return 1.4 * self.mass if self.body == "rolling" else self.mass
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static obstacle that every object must keep clear of (by its radius + margin).
+
+    Attributes
+    ----------
+    shape
+        ``"disc"`` (a sphere in 3D) or ``"box"`` (axis-aligned).
+    center, radius
+        For a disc, m.
+    lower, upper
+        Corners of a box, m.
+    """
+
+    shape: str
+    center: tuple[float, ...] = ()
+    radius: float = 0.0
+    lower: tuple[float, ...] = ()
+    upper: tuple[float, ...] = ()
+
+    def distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance from points ``(..., D)`` to the obstacle's surface (negative inside), m."""
+        p = np.asarray(p, dtype=float)
+        if self.shape == "disc":
+            return np.linalg.norm(p - np.asarray(self.center), axis=-1) - self.radius
+        lo, hi = np.asarray(self.lower), np.asarray(self.upper)
+        c, half = (lo + hi) / 2, (hi - lo) / 2
+        q = np.abs(p - c) - half
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+        inside = np.minimum(np.max(q, axis=-1), 0.0)
+        return outside + inside
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[[obstacles]]`` table."""
+        if self.shape == "disc":
+            return {"shape": "disc", "center": list(self.center), "radius": self.radius}
+        return {"shape": "box", "lower": list(self.lower), "upper": list(self.upper)}
 
 
 @dataclass(frozen=True)
@@ -221,6 +276,8 @@ class Scenario:
     platform, field, objects, plan
         See :class:`PlatformSpec`, :class:`FieldSpec`, :class:`ObjectSpec`,
         :class:`PlanSettings`.
+    obstacles
+        Static obstacles, see :class:`Obstacle`.
     source
         The file the scenario was read from (for messages).
     raw
@@ -234,6 +291,7 @@ class Scenario:
     plan: PlanSettings
     source: str = "<scenario>"
     raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    obstacles: tuple[Obstacle, ...] = ()
 
     @property
     def dim(self) -> int:
@@ -274,25 +332,48 @@ class Scenario:
         """The validated scenario as a plain dict (what plan files store)."""
         plan = asdict(self.plan)
         plan["horizon"] = "free" if self.plan.horizon is None else self.plan.horizon
+        platform: dict[str, Any] = {
+            "pitch": self.platform.pitch,
+            "origin": list(self.platform.origin),
+            "workspace": [list(self.platform.workspace_lower), list(self.platform.workspace_upper)],
+            "command_bounds": list(self.platform.command_bounds),
+        }
+        if self.platform.grid is not None:
+            platform["grid"] = list(self.platform.grid)
+        if self.platform.actuators is not None:
+            platform["actuators"] = [list(a) for a in self.platform.actuators]
+        fld: dict[str, Any] = {"model": self.field.model}
+        if self.field.model == "monopole":
+            fld.update(c=self.field.c, b=self.field.b)
+        fld.update(dict(self.field.params))
+        objects = []
+        for o in self.objects:
+            d = {
+                "radius": o.radius,
+                "mass": o.mass,
+                "start": list(o.start),
+                "goal": list(o.goal),
+                "start_velocity": list(o.start_velocity),
+                "goal_velocity": list(o.goal_velocity),
+                "goal_tolerance": o.goal_tolerance,
+                "body": o.body,
+            }
+            if self.field.model == "monopole":
+                d.update(c=o.c, b=o.b)
+            if o.body in ("drag", "overdamped"):
+                d["drag"] = o.drag
+            if o.field:
+                d["field"] = dict(o.field)
+            objects.append(d)
         out: dict[str, Any] = {
             "name": self.name,
-            "platform": {
-                "grid": list(self.platform.grid),
-                "pitch": self.platform.pitch,
-                "origin": list(self.platform.origin),
-                "workspace": [
-                    list(self.platform.workspace_lower),
-                    list(self.platform.workspace_upper),
-                ],
-                "command_bounds": list(self.platform.command_bounds),
-            },
-            "field": asdict(self.field),
-            "objects": [
-                {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(o).items()}
-                for o in self.objects
-            ],
+            "platform": platform,
+            "field": fld,
+            "objects": objects,
             "plan": {k: v for k, v in plan.items() if v is not None},
         }
+        if self.obstacles:
+            out["obstacles"] = [ob.to_dict() for ob in self.obstacles]
         if self.platform.preset is not None:
             out["platform"]["preset"] = self.platform.preset
         return out
@@ -330,7 +411,7 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Sc
     r = _Reader(source)
     if not isinstance(doc, Mapping):
         raise InputError(source, None, "the scenario must be a table")
-    r.known(doc, "", {"name", "platform", "field", "objects", "plan"})
+    r.known(doc, "", {"name", "platform", "field", "objects", "plan", "obstacles"})
     name = r.get(doc, "name", str, default=Path(source).stem or "scenario")
 
     platform_doc = r.table(doc, "platform", required=True)
@@ -362,6 +443,7 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Sc
 
     plan_doc = r.table(doc, "plan", required=True)
     plan = _read_plan(r, plan_doc)
+    obstacles = _read_obstacles(r, doc.get("obstacles"), platform.dim)
 
     scenario = Scenario(
         name=name,
@@ -371,6 +453,7 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Sc
         plan=plan,
         source=source,
         raw=dict(doc),
+        obstacles=obstacles,
     )
     _validate_geometry(scenario)
     return scenario
@@ -437,7 +520,7 @@ class _Reader:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.fail(key, f"must be an integer, not {_kind(value)}")
             if abs(value) > 10**9:
-                raise self.fail(key, f"is too large ({value:.3g})")
+                raise self.fail(key, "is too large an integer")
             return value
         if kind is bool:
             if not isinstance(value, bool):
@@ -493,21 +576,56 @@ def _kind(value: Any) -> str:
 def _read_platform(
     r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any], preset: str | None
 ) -> PlatformSpec:
-    r.known(doc, "platform", {"preset", "grid", "pitch", "origin", "workspace", "command_bounds"})
-    grid = r.vector(doc, "platform.grid", 2, fallback=defaults, kind=int)
-    for i, n in enumerate(grid):
-        if not 1 <= n <= MAX_GRID:
-            raise r.fail(f"platform.grid[{i}]", f"must be between 1 and {MAX_GRID}, got {n}")
-    pitch = r.positive("platform.pitch", r.get(doc, "platform.pitch", float, fallback=defaults))
+    r.known(
+        doc,
+        "platform",
+        {"preset", "grid", "pitch", "origin", "workspace", "command_bounds", "actuators"},
+    )
+    explicit = doc.get("actuators")
+    actuators: tuple[tuple[float, ...], ...] | None = None
+    grid: tuple[int, ...] | None = None
+    if explicit is not None:
+        if not isinstance(explicit, list) or not explicit:
+            raise r.fail("platform.actuators", "must be a non-empty list of positions")
+        rows = []
+        for i, pt in enumerate(explicit):
+            if not isinstance(pt, list) or len(pt) not in (2, 3) or len(pt) != len(explicit[0]):
+                raise r.fail(f"platform.actuators[{i}]",
+                             "must be a position [x, y] (or [x, y, z]) like the first one")
+            rows.append(tuple(r.check_type(f"platform.actuators[{i}][{k}]", v, float)
+                              for k, v in enumerate(pt)))
+        actuators = tuple(rows)
+        if "grid" in doc:
+            raise r.fail("platform.grid", "give either grid or actuators, not both")
+    else:
+        grid = r.vector(doc, "platform.grid", 2, fallback=defaults, kind=int)
+        for i, n in enumerate(grid):
+            if not 1 <= n <= MAX_GRID:
+                raise r.fail(f"platform.grid[{i}]", f"must be between 1 and {MAX_GRID}, got {n}")
+    if actuators is not None and "pitch" not in doc:
+        pts = np.array(actuators)
+        if len(pts) > 1:
+            dd = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+            np.fill_diagonal(dd, np.inf)
+            pitch = float(np.median(dd.min(axis=1)))
+            if not pitch > 0:
+                raise r.fail("platform.actuators", "two actuators are at the same position")
+        else:
+            pitch = 0.025
+    else:
+        pitch = r.positive("platform.pitch",
+                           r.get(doc, "platform.pitch", float, fallback=defaults))
     origin = r.vector(doc, "platform.origin", (2, 3), default=None, fallback=defaults)
     dim_hint = len(origin) if origin is not None else None
     ws = r.get(doc, "platform.workspace", object, default=None, fallback=defaults)
     if ws is None:
+        if grid is None:
+            raise r.fail("platform.workspace", "missing key (required with an actuators list)")
         o = origin if origin is not None else (0.0, 0.0)
-        lo = tuple(o[k] - pitch / 2 for k in range(2))
-        hi = tuple(o[k] + (grid[k] - 0.5) * pitch for k in range(2))
         if len(o) == 3:
             raise r.fail("platform.workspace", "missing key (required in 3D)")
+        lo = tuple(o[k] - pitch / 2 for k in range(2))
+        hi = tuple(o[k] + (grid[k] - 0.5) * pitch for k in range(2))
     else:
         if (
             not isinstance(ws, list)
@@ -534,6 +652,9 @@ def _read_platform(
         origin = (0.0,) * dim
     if dim_hint is not None and dim_hint != dim:
         raise r.fail("platform.origin", f"must have {dim} components like the workspace")
+    if actuators is not None and len(actuators[0]) != dim:
+        raise r.fail("platform.actuators", f"positions must have {dim} components like the "
+                     "workspace")
     bounds = r.vector(doc, "platform.command_bounds", 2, default=(0.0, 1.0), fallback=defaults)
     if not bounds[1] > bounds[0]:
         raise r.fail(
@@ -541,24 +662,32 @@ def _read_platform(
             f"lower bound {bounds[0]:g} must be below upper bound {bounds[1]:g}",
         )
     return PlatformSpec(
-        grid=(int(grid[0]), int(grid[1])),
+        grid=(int(grid[0]), int(grid[1])) if grid is not None else None,
         pitch=pitch,
         origin=tuple(origin),
         workspace_lower=lo,
         workspace_upper=hi,
         command_bounds=(bounds[0], bounds[1]),
         preset=preset,
+        actuators=actuators,
     )
 
 
 def _read_field(r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any]) -> FieldSpec:
-    r.known(doc, "field", {"model", "c", "b"})
     model = r.get(doc, "field.model", str, fallback=defaults)
-    if model != "monopole":
-        raise r.fail("field.model", f"unknown field model {model!r} (known: monopole)")
-    c = r.positive("field.c", r.get(doc, "field.c", float, fallback=defaults))
-    b = r.positive("field.b", r.get(doc, "field.b", float, fallback=defaults))
-    return FieldSpec(model=model, c=c, b=b)
+    if model == "monopole":
+        r.known(doc, "field", {"model", "c", "b"})
+        c = r.positive("field.c", r.get(doc, "field.c", float, fallback=defaults))
+        b = r.positive("field.b", r.get(doc, "field.b", float, fallback=defaults))
+        return FieldSpec(model=model, c=c, b=b)
+    if model not in ("dielectrophoresis",) and ":" not in model:
+        raise r.fail(
+            "field.model",
+            f"unknown field model {model!r} (built in: monopole, dielectrophoresis; a "
+            f'plugin is given as "package.module:ClassName")',
+        )
+    params = {k: v for k, v in doc.items() if k != "model"}
+    return FieldSpec(model=model, c=0.0, b=0.0, params=params)
 
 
 _OBJECT_KEYS = {
@@ -573,7 +702,11 @@ _OBJECT_KEYS = {
     "b",
     "rolling",
     "name",
+    "body",
+    "drag",
+    "field",
 }
+BODIES = ("rolling", "point", "drag", "overdamped")
 
 
 def _read_object(
@@ -596,9 +729,37 @@ def _read_object(
     tol = r.get(doc, f"{p}.goal_tolerance", float, default=0.0)
     if tol < 0:
         raise r.fail(f"{p}.goal_tolerance", f"must not be negative, got {tol:g}")
-    c = r.positive(f"{p}.c", r.get(doc, f"{p}.c", float, default=field_spec.c))
-    b = r.positive(f"{p}.b", r.get(doc, f"{p}.b", float, default=field_spec.b))
+    monopole = field_spec.model == "monopole"
+    if monopole:
+        c = r.positive(f"{p}.c", r.get(doc, f"{p}.c", float, default=field_spec.c))
+        b = r.positive(f"{p}.b", r.get(doc, f"{p}.b", float, default=field_spec.b))
+    else:
+        for key in ("c", "b"):
+            if key in doc:
+                raise r.fail(f"{p}.{key}", f"only used by the monopole field, not "
+                             f"{field_spec.model!r} (use {p}.field = {{...}})")
+        c = b = 0.0
     rolling = r.get(doc, f"{p}.rolling", bool, fallback=defaults, default=True)
+    body = r.get(doc, f"{p}.body", str, default="rolling" if rolling else "point")
+    if body not in BODIES:
+        raise r.fail(f"{p}.body", f"must be one of {', '.join(BODIES)}, not {body!r}")
+    if "rolling" in doc and "body" in doc and (body == "rolling") != rolling:
+        raise r.fail(f"{p}.rolling", f"contradicts body = {body!r}")
+    drag = r.get(doc, f"{p}.drag", float, default=0.0)
+    if body in ("drag", "overdamped"):
+        r.positive(f"{p}.drag", drag if "drag" in doc else -1.0)
+        if body == "overdamped":
+            for key, vel in (("start_velocity", v0), ("goal_velocity", vg)):
+                if any(x != 0.0 for x in vel):
+                    raise r.fail(f"{p}.{key}", "an overdamped particle has no velocity state: "
+                                 "it must be zero")
+    elif "drag" in doc:
+        raise r.fail(f"{p}.drag", "only used with body = \"drag\" or \"overdamped\"")
+    fparams = doc.get("field", {})
+    if not isinstance(fparams, Mapping):
+        raise r.fail(f"{p}.field", "must be a table of field parameters")
+    if fparams and monopole:
+        raise r.fail(f"{p}.field", "the monopole field takes c and b, not a field table")
     return ObjectSpec(
         radius=radius,
         mass=mass,
@@ -609,8 +770,37 @@ def _read_object(
         goal_tolerance=tol,
         c=c,
         b=b,
-        rolling=rolling,
+        rolling=body == "rolling",
+        body=body,
+        drag=drag,
+        field=dict(fparams),
     )
+
+
+def _read_obstacles(r: _Reader, doc: Any, dim: int) -> tuple[Obstacle, ...]:
+    if doc is None:
+        return ()
+    if not isinstance(doc, list) or not all(isinstance(o, Mapping) for o in doc):
+        raise r.fail("obstacles", "must be an array of tables ([[obstacles]])")
+    out = []
+    for i, o in enumerate(doc):
+        p = f"obstacles[{i}]"
+        shape = r.get(o, f"{p}.shape", str)
+        if shape in ("disc", "sphere"):
+            r.known(o, p, {"shape", "center", "radius"})
+            center = r.vector(o, f"{p}.center", dim)
+            radius = r.positive(f"{p}.radius", r.get(o, f"{p}.radius", float))
+            out.append(Obstacle("disc", center=center, radius=radius))
+        elif shape == "box":
+            r.known(o, p, {"shape", "lower", "upper"})
+            lo = r.vector(o, f"{p}.lower", dim)
+            hi = r.vector(o, f"{p}.upper", dim)
+            if not all(h > lw for lw, h in zip(lo, hi, strict=True)):
+                raise r.fail(f"{p}.upper", "must exceed lower along every axis")
+            out.append(Obstacle("box", lower=lo, upper=hi))
+        else:
+            raise r.fail(f"{p}.shape", f'must be "disc" (or "sphere") or "box", not {shape!r}')
+    return tuple(out)
 
 
 _PLAN_KEYS = {
@@ -731,6 +921,17 @@ def _validate_geometry(s: Scenario) -> None:
                     f"{o.radius:g} m, inside {list(s.platform.workspace_lower)}.."
                     f"{list(s.platform.workspace_upper)})",
                 )
+    for j, o in enumerate(s.objects):
+        for i, ob in enumerate(s.obstacles):
+            for key in ("start", "goal"):
+                gap = float(ob.distance(np.asarray(getattr(o, key)))) - o.radius - margin
+                if gap < -1e-12 and not (key == "goal" and o.goal_tolerance > 0):
+                    raise InputError(
+                        s.source,
+                        f"objects[{j}].{key}",
+                        f"is inside obstacles[{i}] (closer than the radius plus the safety "
+                        f"margin by {-gap:.4g} m)",
+                    )
     for key in ("start", "goal"):
         pts = np.array([getattr(o, key) for o in s.objects])
         for k in range(len(pts)):

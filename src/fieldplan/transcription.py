@@ -53,13 +53,14 @@ class Scaling:
         return np.tile([self.position, self.velocity], dim)
 
 
-def default_scaling(scenario: Scenario) -> Scaling:
-    """Scaling from the platform: positions in pitches, velocities in pitches per 0.1 s."""
+def default_scaling(scenario: Scenario, model: Model | None = None) -> Scaling:
+    """Scaling from the platform: positions in pitches, velocities in pitches per 0.1 s,
+    forces in units of the peak force of one actuator (``ForceField.force_scale``)."""
+    from .model import build_model
+
     s_p = scenario.platform.pitch
-    f = []
-    for o in scenario.objects:
-        d = o.b / math.sqrt(5.0)
-        f.append(o.c * d / (d * d + o.b * o.b) ** 3)
+    model = model or build_model(scenario)
+    f = [model.field.force_scale(j) for j in range(scenario.n_objects)]
     return Scaling(position=s_p, velocity=s_p / 0.1, force=np.array(f))
 
 
@@ -223,7 +224,7 @@ def build_baseline(
     """Eq. (14) as written: forces as variables, ``u = F(x, v)`` as equality constraints,
     every pair constrained at every knot, all in one SX expression graph."""
     t0 = time.perf_counter()
-    scaling = scaling or default_scaling(scenario)
+    scaling = scaling or default_scaling(scenario, model)
     p = scenario.plan
     n, m, d, a = p.n_knots, scenario.n_objects, scenario.dim, model.actuators.count
     blocks = _Blocks()
@@ -299,6 +300,12 @@ def build_baseline(
             dmin = scenario.objects[kk].radius + scenario.objects[ll].radius + p.safety_margin
             diff = (X[k][kk][0::2] - X[k][ll][0::2]) * scaling.position
             add(ca.sumsqr(diff) / dmin**2 - 1.0, 0.0, math.inf, ("collision", k, (kk, ll)))
+    for k in range(1, n):
+        for j in range(m):
+            pos = X[k][j][0::2] * scaling.position
+            for i, ob in enumerate(scenario.obstacles):
+                add(obstacle_constraint(ob, pos, scenario.objects[j].radius + p.safety_margin),
+                    0.0, math.inf, ("obstacle", k, (j, i)))
     for j, o in enumerate(scenario.objects):
         if o.goal_tolerance > 0:
             diff = X[n - 1][j][0::2] * scaling.position - ca.DM(o.goal)
@@ -329,6 +336,43 @@ def build_baseline(
     return tr
 
 
+#: Exponent of the smooth super-ellipsoid that stands for a box obstacle.
+BOX_EXPONENT = 8
+
+
+def obstacle_constraint(obstacle: Any, position: Any, clearance: float) -> Any:
+    """A smooth expression that is ``>= 0`` when an object of the given clearance (its
+    radius plus the margin) centered at ``position`` keeps clear of the obstacle.
+
+    A disc (sphere): ``|p - c|^2 / (R + clearance)^2 - 1``. A box: outside the
+    super-ellipsoid ``sum_i ((p_i - c_i) / a_i)^8 = 1`` with ``a_i = (h_i + clearance)
+    D^(1/8)``, which contains the box grown by the clearance (its corners lie on it), so
+    the constraint is conservative near the corners and exact at the faces' centers.
+    """
+    if obstacle.shape == "disc":
+        diff = position - ca.DM(obstacle.center)
+        return ca.sumsqr(diff) / (obstacle.radius + clearance) ** 2 - 1.0
+    lo = np.asarray(obstacle.lower)
+    hi = np.asarray(obstacle.upper)
+    c = (lo + hi) / 2
+    dim = len(lo)
+    a = ((hi - lo) / 2 + clearance) * dim ** (1.0 / BOX_EXPONENT)
+    terms = [((position[i] - c[i]) / a[i]) ** BOX_EXPONENT for i in range(dim)]
+    return sum(terms[1:], terms[0]) - 1.0
+
+
+def fast_supports(scenario: Scenario) -> str | None:
+    """Why the fast method cannot take a scenario (None when it can)."""
+    if scenario.field.model != "monopole":
+        return f"field model {scenario.field.model!r}"
+    bodies = {o.body for o in scenario.objects} - {"rolling", "point"}
+    if bodies:
+        return f"{', '.join(sorted(bodies))} bodies"
+    if scenario.obstacles:
+        return "obstacles"
+    return None
+
+
 def _variable_bounds(
     scenario: Scenario, model: Model, scaling: Scaling, blocks: _Blocks, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -355,6 +399,11 @@ def build_transcription(
     if method == "baseline":
         return build_baseline(scenario, model)
     if method == "fast":
+        reason = fast_supports(scenario)
+        if reason is not None:  # the fast formulation exploits what these lack
+            tr = build_baseline(scenario, model)
+            tr.options["fallback"] = f"the fast method does not handle {reason} yet: baseline"
+            return tr
         from .fast import build_fast
 
         return build_fast(scenario, model)

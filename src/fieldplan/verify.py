@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -82,14 +83,64 @@ def _gains(actuators: np.ndarray, pos: np.ndarray, c: float, b: float) -> np.nda
     return diff * (c / r2**3)[:, None]
 
 
-def _rhs(state: np.ndarray, force: np.ndarray, me: float) -> np.ndarray:
+@dataclass(frozen=True)
+class _Dyn:
+    """One object's dynamics, re-implemented here: point mass, drag mass or overdamped."""
+
+    kind: str
+    mass: float
+    drag: float
+
+
+def _rhs(state: np.ndarray, force: np.ndarray, dyn: _Dyn) -> np.ndarray:
     out = np.empty_like(state)
+    if dyn.kind == "overdamped":  # gamma x' = F; the velocity entries stay constant
+        out[0::2] = force / dyn.drag
+        out[1::2] = 0.0
+        return out
     out[0::2] = state[1::2]
-    out[1::2] = force / me
+    if dyn.kind == "drag":
+        out[1::2] = (force - dyn.drag * state[1::2]) / dyn.mass
+    else:
+        out[1::2] = force / dyn.mass
     return out
 
 
+def _dynamics(s: Scenario) -> list[_Dyn]:
+    return [
+        _Dyn("overdamped", 0.0, o.drag) if o.body == "overdamped"
+        else _Dyn("drag", o.mass, o.drag) if o.body == "drag"
+        else _Dyn("point", o.effective_mass, 0.0)
+        for o in s.objects
+    ]
+
+
+def _field_forces(s: Scenario, act: np.ndarray) -> tuple[Any, np.ndarray]:
+    """``force(j, position, command)`` and the peak actuator force per object.
+
+    The monopole field is re-implemented here from eq. (19); any other field model is
+    evaluated through its own numeric ``force`` (a plugin cannot be re-derived)."""
+    if s.field.model == "monopole":
+        peak = []
+        for o in s.objects:
+            dd = o.b / math.sqrt(5)
+            vmax = max(abs(c) for c in s.platform.command_bounds)
+            peak.append(o.c * dd / (dd * dd + o.b * o.b) ** 3 * vmax)
+
+        def force(j: int, pos: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+            o = s.objects[j]
+            return _gains(act, pos, o.c, o.b).T @ cmd
+
+        return force, np.array(peak)
+    from .model import build_model
+
+    field = build_model(s).field
+    peak_f = np.array([field.force_scale(j) for j in range(s.n_objects)])
+    return field.force, peak_f
+
+
 def _step(state, force_of, h, integrator, me):  # type: ignore[no-untyped-def]
+    """One RK4 or Euler step; ``me`` is the object's :class:`_Dyn`."""
     if integrator == "euler":
         return state + h * _rhs(state, force_of(state), me)
     k1 = _rhs(state, force_of(state), me)
@@ -100,8 +151,11 @@ def _step(state, force_of, h, integrator, me):  # type: ignore[no-untyped-def]
 
 
 def expected_actuators(s: Scenario) -> np.ndarray:
-    """Actuator positions of the scenario's grid, ``i`` slowest."""
+    """Actuator positions of the scenario: its explicit list, or its grid (``i`` slowest)."""
     p = s.platform
+    if p.actuators is not None:
+        return np.array(p.actuators, dtype=float)
+    assert p.grid is not None
     pos = []
     for i in range(p.grid[0]):
         for j in range(p.grid[1]):
@@ -176,12 +230,8 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     pos = x[..., 0::2]
     u = plan.forces
     v = plan.commands
-    me = np.array([o.effective_mass for o in s.objects])
-    peak = []
-    for o in s.objects:
-        dd = o.b / math.sqrt(5)
-        peak.append(o.c * dd / (dd * dd + o.b * o.b) ** 3)
-    peak_a = np.array(peak)
+    me = _dynamics(s)
+    field_force, peak_a = _field_forces(s, act)
 
     # --- dynamics defect
     worst_p = worst_v = 0.0
@@ -189,7 +239,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     model_forces = np.empty_like(u)
     for k in range(n - 1):
         for j, o in enumerate(s.objects):
-            model_forces[k, j] = _gains(act, pos[k, j], o.c, o.b).T @ v[k]
+            model_forces[k, j] = field_force(j, pos[k, j], v[k])
     for k in range(n - 1):
         for j, o in enumerate(s.objects):
             if plan.hold == "force":
@@ -198,8 +248,8 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
                     return f
             else:
 
-                def force_of(st, j=j, k=k, o=o):  # type: ignore[no-untyped-def]
-                    return _gains(act, st[0::2], o.c, o.b).T @ v[k]
+                def force_of(st, j=j, k=k):  # type: ignore[no-untyped-def]
+                    return field_force(j, st[0::2], v[k])
 
             nxt = _step(x[k, j], force_of, h, plan.integrator, me[j])
             ep = float(np.max(np.abs(nxt[0::2] - x[k + 1, j, 0::2])))
@@ -296,7 +346,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     margin = p.safety_margin
     worst_k, where_k = math.inf, "-"
     worst_b, where_b = math.inf, "-"
-    fine = _fine_positions(plan, s, act, me, h)  # (n-1)*SUBSTEPS+1, M, D
+    fine = _fine_positions(plan, s, field_force, me, h)  # (n-1)*SUBSTEPS+1, M, D
     tf = np.linspace(0, T, fine.shape[0])
     for a in range(m):
         for b in range(a):
@@ -329,6 +379,24 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
             )
         )
 
+    # --- static obstacles: clearance (with the margin) at the knots, no contact between
+    for i, ob in enumerate(s.obstacles):
+        worst_k, where_k = math.inf, "-"
+        worst_b, where_b = math.inf, "-"
+        for j in range(m):
+            dk = ob.distance(pos[:, j]) - r[j] - margin
+            q = int(np.argmin(dk))
+            if dk[q] < worst_k:
+                worst_k, where_k = float(dk[q]), f"object {j} at t = {plan.times[q]:.2f} s"
+            db = ob.distance(fine[:, j]) - r[j]
+            q = int(np.argmin(db))
+            if db[q] < worst_b:
+                worst_b, where_b = float(db[q]), f"object {j} at t = {tf[q]:.3f} s"
+        checks.append(Check(f"obstacle {i} clearance (margin)", worst_k >= -tol["clearance"],
+                            worst_k, -tol["clearance"], where_k))
+        checks.append(Check(f"obstacle {i} no contact", worst_b >= -tol["clearance"], worst_b,
+                            -tol["clearance"], where_b))
+
     # --- cost
     cost = float(np.sum(v**2))
     if p.free_time:
@@ -347,7 +415,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
 
 
 def _fine_positions(
-    plan: Plan, s: Scenario, act: np.ndarray, me: np.ndarray, h: float
+    plan: Plan, s: Scenario, field_force: Any, me: list[_Dyn], h: float
 ) -> np.ndarray:
     """Positions on a grid ``SUBSTEPS`` times finer, by integrating each step in sub-steps."""
     n, m = plan.states.shape[:2]
@@ -365,8 +433,8 @@ def _fine_positions(
                         return f
                 else:
 
-                    def force_of(_st, k=k, o=o):  # type: ignore[no-untyped-def]
-                        return _gains(act, _st[0::2], o.c, o.b).T @ plan.commands[k]
+                    def force_of(_st, k=k, j=j):  # type: ignore[no-untyped-def]
+                        return field_force(j, _st[0::2], plan.commands[k])
 
                 st = _step(st, force_of, dt, "rk4", me[j])
         out[-1, j] = plan.states[-1, j, 0::2]

@@ -4,15 +4,23 @@ parametrized per object on ``[0, 1]`` by a smoothing spline and sampled at the k
 RRT-Connect paths in the joint space of ``M`` objects wander, even after OMPL's
 simplification, and the NLP keeps the homotopy class of its initial guess. So the
 initializer plans with ``tries`` consecutive seeds and keeps the path with the smallest
-total length (the sum over objects of their path lengths); this stays deterministic.
+total length (the sum over objects of their path lengths), and then, by default,
+*straightens* the sampled paths (:func:`straighten_paths`): a positions-only pass that
+pulls every object towards its straight line traversed at constant speed, as far as
+eq. (24) allows at every knot. This stays deterministic.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..notation import pair_indices
 from ..scenario import Scenario
 from .rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
+
+#: Clearance the straightened paths keep beyond ``r_k + r_l + r_eps`` at every knot, as a
+#: fraction of ``r_k + r_l + r_eps``.
+STRAIGHTEN_CLEARANCE = 0.05
 
 
 def path_length(path: JointPath) -> float:
@@ -21,15 +29,90 @@ def path_length(path: JointPath) -> float:
     return float(np.sum(np.linalg.norm(np.diff(w, axis=0), axis=2)))
 
 
+def straighten_paths(
+    scenario: Scenario,
+    positions: np.ndarray,
+    iterations: int = 150,
+    step: float = 0.1,
+    sweeps: int = 4,
+) -> np.ndarray:
+    """Pull collision-free paths ``(N, M, D)`` towards the straight lines, keeping them clear.
+
+    An elastic band in positions only: at every iteration each object's knots move by
+    ``step`` of the way towards the straight line from its start to its goal traversed at
+    constant speed (at most a tenth of the smallest required distance per iteration, so
+    objects cannot jump over each other), followed by one ``[1/4, 1/2, 1/4]`` smoothing
+    pass over the knots; then ``sweeps`` projections push every pair that is closer than
+    ``(1 + STRAIGHTEN_CLEARANCE) (r_k + r_l + r_eps)`` at a knot symmetrically apart and
+    clip to the workspace box. Objects the RRT path takes round each other stay on the same
+    side (the homotopy class is kept); the rest of each path becomes straight and evenly
+    timed. Returns ``positions`` unchanged if the result is not clear of eq. (24).
+    """
+    n, m, d = positions.shape
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    line = (1 - s) * positions[0][None] + s * positions[-1][None]
+    if m < 2 or n < 3:
+        return line
+    lo, hi = scenario.center_bounds()
+    r = scenario.radii()
+    pairs = np.array(pair_indices(m))
+    ka, kb = pairs[:, 0], pairs[:, 1]
+    need0 = r[ka] + r[kb] + scenario.plan.safety_margin
+    need = need0 * (1.0 + STRAIGHTEN_CLEARANCE)
+    max_move = 0.1 * float(need0.min())
+    incidence = np.zeros((m, len(pairs)))  # +1 for the first object of a pair, -1 for the other
+    incidence[ka, np.arange(len(pairs))] = 1.0
+    incidence[kb, np.arange(len(pairs))] = -1.0
+
+    def project(p: np.ndarray) -> np.ndarray:
+        for _ in range(sweeps):
+            diff = p[1:-1, ka] - p[1:-1, kb]  # (N-2, P, D)
+            dist = np.linalg.norm(diff, axis=-1)
+            short = np.maximum(need[None] - dist, 0.0)
+            if not short.any():
+                break
+            unit = diff / np.maximum(dist, 1e-12)[..., None]
+            push = 0.5 * short[..., None] * unit
+            delta = np.einsum("mp,npd->nmd", incidence, push)
+            p[1:-1] = np.clip(p[1:-1] + delta, lo[None], hi[None])
+        return p
+
+    p = project(positions.copy())
+    for _ in range(iterations):
+        move = step * (line - p)
+        move[1:-1] = 0.5 * move[1:-1] + 0.25 * (move[:-2] + move[2:])
+        length = np.linalg.norm(move, axis=-1, keepdims=True)
+        move *= np.minimum(1.0, max_move / np.maximum(length, 1e-15))
+        cand = p + move
+        cand[1:-1] = 0.5 * cand[1:-1] + 0.25 * (cand[:-2] + cand[2:])
+        cand[0], cand[-1] = positions[0], positions[-1]
+        cand = project(np.clip(cand, lo[None], hi[None]))
+        done = np.max(np.abs(cand - p)) < 1e-7 * float(need0.min())
+        p = cand
+        if done:
+            break
+    dist = np.linalg.norm(p[:, ka] - p[:, kb], axis=-1)
+    if np.any(dist < need0[None] * (1.0 + 1e-9)):
+        return positions
+    return p
+
+
 class RRTInitializer:
     """Collision-free paths in the joint configuration space (OMPL RRT-Connect)."""
 
     name = "rrt"
 
-    def __init__(self, time_limit: float = 10.0, planner: str = "rrtconnect", tries: int = 8):
+    def __init__(
+        self,
+        time_limit: float = 10.0,
+        planner: str = "rrtconnect",
+        tries: int = 8,
+        straighten: bool = True,
+    ):
         self.time_limit = time_limit
         self.planner = planner
         self.tries = tries
+        self.straighten = straighten
 
     def best_path(self, scenario: Scenario, seed: int) -> JointPath:
         """The shortest of ``tries`` joint paths planned with seeds ``seed, seed + 1, ...``."""
@@ -62,4 +145,7 @@ class RRTInitializer:
         return best
 
     def positions(self, scenario: Scenario, n_knots: int, seed: int) -> np.ndarray:
-        return sample_path(self.best_path(scenario, seed), n_knots)
+        pos = sample_path(self.best_path(scenario, seed), n_knots)
+        if self.straighten:
+            pos = straighten_paths(scenario, pos)
+        return pos

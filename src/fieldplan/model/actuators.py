@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,44 @@ class ActuatorArray:
         pos += np.asarray(origin, dtype=float)[None, :]
         pos.setflags(write=False)
         return cls(positions=pos, lower=float(bounds[0]), upper=float(bounds[1]))
+
+    @classmethod
+    def from_positions(
+        cls, positions: Any, bounds: tuple[float, float] = (0.0, 1.0)
+    ) -> ActuatorArray:
+        """Any layout: actuators at the given ``(A, D)`` positions, in that order."""
+        pos = np.array(positions, dtype=float)
+        if pos.ndim != 2 or pos.shape[0] < 1:
+            raise ValueError("actuator positions must be a non-empty list of points")
+        pos.setflags(write=False)
+        return cls(positions=pos, lower=float(bounds[0]), upper=float(bounds[1]))
+
+    @classmethod
+    def hexagonal(
+        cls,
+        rows: int,
+        cols: int,
+        pitch: float,
+        origin: tuple[float, float] = (0.0, 0.0),
+        bounds: tuple[float, float] = (0.0, 1.0),
+    ) -> ActuatorArray:
+        """A hexagonal layout: rows ``pitch * sqrt(3) / 2`` apart, every other row shifted
+        by half a pitch."""
+        pts = []
+        for r in range(rows):
+            for c in range(cols):
+                pts.append((origin[0] + (c + 0.5 * (r % 2)) * pitch,
+                            origin[1] + r * pitch * np.sqrt(3.0) / 2.0))
+        return cls.from_positions(pts, bounds)
+
+    def spacing(self) -> float:
+        """Median distance from an actuator to its nearest neighbour, m."""
+        pos = self.positions
+        if len(pos) < 2:
+            return 1.0
+        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        np.fill_diagonal(d, np.inf)
+        return float(np.median(d.min(axis=1)))
 
     @property
     def count(self) -> int:

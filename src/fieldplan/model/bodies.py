@@ -1,14 +1,23 @@
 """Body dynamics (paper eqs. 15-16) and their time discretization (eqs. 11-12).
 
-Works on NumPy arrays and on CasADi symbols alike: the functions only use indexing,
-arithmetic and :func:`_stack`.
+A body is a small protocol, :class:`Body`: ``derivative(state, force)`` of the interleaved
+state ``(x, vx, y, vy[, z, vz])`` under a force ``(D,)``. Three are built in:
+
+- :class:`PointMass`: ``m_e x'' = F`` (a rolling ball, ``m_e = 7/5 m``; paper eq. 16);
+- :class:`DragMass`: ``m x'' = F - gamma x'`` (a particle with viscous drag, as in
+  microfluidics);
+- :class:`Overdamped`: ``gamma x' = F`` (a massless, overdamped particle). It has no
+  velocity state: its velocity entries stay at zero.
+
+Everything works on NumPy arrays and on CasADi symbols alike: the functions only use
+indexing, arithmetic and :func:`_stack`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -18,6 +27,26 @@ def _stack(parts: list[Any]) -> Any:
     if any(isinstance(p, ca.SX | ca.MX | ca.DM) for p in parts):
         return ca.vertcat(*parts)
     return np.array([np.asarray(p, dtype=float).reshape(()) for p in parts])
+
+
+@runtime_checkable
+class Body(Protocol):
+    """Dynamics of one object.
+
+    Attributes
+    ----------
+    dim
+        Workspace dimension ``D``.
+    kind
+        ``"point"``, ``"drag"``, ``"overdamped"`` or a plugin's name.
+    """
+
+    dim: int
+    kind: str
+
+    def derivative(self, state: Any, force: Any) -> Any:
+        """State derivative ``(2D,)`` of a state ``(2D,)`` under a force ``(D,)``."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -34,6 +63,7 @@ class PointMass:
 
     effective_mass: float
     dim: int = 2
+    kind: str = "point"
 
     def derivative(self, state: Any, force: Any) -> Any:
         """State derivative ``(2D,)`` of a state ``(2D,)`` under a force ``(D,)``."""
@@ -41,6 +71,64 @@ class PointMass:
         for a in range(self.dim):
             parts.append(state[2 * a + 1])
             parts.append(force[a] / self.effective_mass)
+        return _stack(parts)
+
+
+@dataclass(frozen=True)
+class DragMass:
+    """A mass with linear viscous drag, ``m x'' = F - gamma x'``.
+
+    Attributes
+    ----------
+    effective_mass
+        ``m``, kg.
+    drag
+        ``gamma``, N s/m. With RK4 and ``h`` the step, ``h gamma / m`` must stay below
+        about 2.8 for the integration to be stable (use :class:`Overdamped` otherwise).
+    dim
+        Workspace dimension ``D``.
+    """
+
+    effective_mass: float
+    drag: float
+    dim: int = 2
+    kind: str = "drag"
+
+    def derivative(self, state: Any, force: Any) -> Any:
+        """State derivative ``(2D,)``."""
+        parts = []
+        for a in range(self.dim):
+            parts.append(state[2 * a + 1])
+            parts.append((force[a] - self.drag * state[2 * a + 1]) / self.effective_mass)
+        return _stack(parts)
+
+
+@dataclass(frozen=True)
+class Overdamped:
+    """A massless overdamped particle, ``gamma x' = F`` (low Reynolds number).
+
+    The state keeps the interleaved layout of :mod:`fieldplan.notation`; the velocity
+    entries have zero derivative and stay at their initial value, which must be zero.
+    The particle's velocity at any time is ``F / gamma``.
+
+    Attributes
+    ----------
+    drag
+        ``gamma``, N s/m (Stokes: ``6 pi mu r``).
+    dim
+        Workspace dimension ``D``.
+    """
+
+    drag: float
+    dim: int = 2
+    kind: str = "overdamped"
+
+    def derivative(self, state: Any, force: Any) -> Any:
+        """State derivative ``(2D,)``: ``x' = F / gamma``, velocity entries constant."""
+        parts = []
+        for a in range(self.dim):
+            parts.append(force[a] / self.drag)
+            parts.append(0.0 * state[2 * a + 1])
         return _stack(parts)
 
 

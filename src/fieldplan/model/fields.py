@@ -7,6 +7,7 @@ symbolic derivatives match finite differences.
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from ..scenario import Scenario
 from .actuators import ActuatorArray
-from .bodies import PointMass
+from .bodies import Body, DragMass, Overdamped, PointMass
 
 
 @runtime_checkable
@@ -39,6 +40,16 @@ class ForceField(Protocol):
     actuators: ActuatorArray
     linear_in_command: bool
 
+    @property
+    def description(self) -> str:
+        """One line: the physics and its main assumption."""
+        ...
+
+    def force_scale(self, j: int) -> float:
+        """A typical force on object ``j``, N: the largest force one actuator at full
+        command exerts (scales the NLP and the checker's force tolerance)."""
+        ...
+
     def force(self, j: int, position: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Force ``(D,)`` on object ``j`` at ``position (D,)`` under ``command (A,)``, N."""
         ...
@@ -48,7 +59,15 @@ class ForceField(Protocol):
         ...
 
     def gains(self, j: int, position: np.ndarray) -> np.ndarray:
-        """``G_j(x)`` of paper eq. (21) as ``(A, D)``: force = ``G.T @ v``."""
+        """``G_j(x)`` of paper eq. (21) as ``(A, D)``: force = ``G.T @ v`` (linear fields;
+        a field that is not linear in the command raises ``NotImplementedError``)."""
+        ...
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, actuators: ActuatorArray) -> ForceField:
+        """Build the field for a scenario: ``scenario.field.params`` holds the ``[field]``
+        keys other than ``model``, ``scenario.objects[j].field`` the per-object ones.
+        Raise ``ValueError`` with a plain-words message for a bad parameter."""
         ...
 
 
@@ -75,6 +94,27 @@ class MonopoleField:
     b: np.ndarray
     name: str = "monopole"
     linear_in_command: bool = True
+
+    @property
+    def description(self) -> str:
+        """One line on the physics."""
+        return ("coils as magnetic monopoles (Magman, paper eq. 19): attractive, "
+                "F = sum_k c (X_k - p) / (|p - X_k|^2 + b^2)^3 v_k, linear in v")
+
+    def force_scale(self, j: int) -> float:
+        """Peak force of one coil at full command, at the distance ``b / sqrt(5)``, N."""
+        d = float(self.b[j]) / np.sqrt(5.0)
+        vmax = max(abs(self.actuators.lower), abs(self.actuators.upper))
+        return float(self.c[j]) * d / (d * d + float(self.b[j]) ** 2) ** 3 * vmax
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, actuators: ActuatorArray) -> MonopoleField:
+        """The monopole field with each object's ``c`` and ``b``."""
+        return cls(
+            actuators=actuators,
+            c=np.array([o.c for o in scenario.objects]),
+            b=np.array([o.b for o in scenario.objects]),
+        )
 
     @property
     def dim(self) -> int:
@@ -127,7 +167,7 @@ class Model:
 
     actuators: ActuatorArray
     field: ForceField
-    bodies: tuple[PointMass, ...]
+    bodies: tuple[Body, ...]
 
     @property
     def dim(self) -> int:
@@ -135,22 +175,71 @@ class Model:
         return self.field.dim
 
     def effective_masses(self) -> np.ndarray:
-        """``(M,)`` effective masses, kg."""
-        return np.array([b.effective_mass for b in self.bodies])
+        """``(M,)`` effective masses, kg (NaN for a massless, overdamped body)."""
+        return np.array([getattr(b, "effective_mass", np.nan) for b in self.bodies])
+
+
+#: Built-in field models by name; ``"package.module:ClassName"`` loads a plugin.
+BUILTIN_FIELDS = {
+    "monopole": "fieldplan.model.fields:MonopoleField",
+    "dielectrophoresis": "fieldplan.model.dep:DielectrophoresisField",
+}
+
+
+def field_class(model: str) -> type:
+    """The class of a field model: a built-in name or ``"package.module:ClassName"``.
+
+    Raises
+    ------
+    ValueError
+        When the module cannot be imported or has no such class (plain words).
+    """
+    target = BUILTIN_FIELDS.get(model, model)
+    if ":" not in target:
+        known = ", ".join(sorted(BUILTIN_FIELDS))
+        raise ValueError(f"unknown field model {model!r} (built in: {known}; a plugin is "
+                         f"given as \"package.module:ClassName\")")
+    module_name, _, class_name = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # any import failure of a user's module
+        raise ValueError(f"cannot import module {module_name!r} of field model {model!r}: "
+                         f"{type(exc).__name__}: {exc}") from None
+    cls = getattr(module, class_name, None)
+    if cls is None or not isinstance(cls, type):
+        raise ValueError(f"module {module_name!r} has no class {class_name!r}")
+    if not hasattr(cls, "from_scenario"):
+        raise ValueError(f"{target} is not a force field: it has no from_scenario()")
+    return cls
+
+
+def build_actuators(scenario: Scenario) -> ActuatorArray:
+    """The actuator array of a scenario: an explicit list of positions, or a grid."""
+    p = scenario.platform
+    if p.actuators is not None:
+        return ActuatorArray.from_positions(p.actuators, bounds=p.command_bounds)
+    return ActuatorArray.grid(p.grid[0], p.grid[1], p.pitch, origin=p.origin,
+                              bounds=p.command_bounds)
+
+
+def build_body(o: Any, dim: int) -> Body:
+    """The body dynamics of one object spec (``body`` key of ``[[objects]]``)."""
+    if o.body in ("rolling", "point"):
+        return PointMass(o.effective_mass, dim=dim)
+    if o.body == "drag":
+        return DragMass(o.mass, o.drag, dim=dim)
+    if o.body == "overdamped":
+        return Overdamped(o.drag, dim=dim)
+    raise ValueError(f"unknown body {o.body!r}")
 
 
 def build_model(scenario: Scenario) -> Model:
     """The platform model a scenario describes."""
-    p = scenario.platform
-    actuators = ActuatorArray.grid(
-        p.grid[0], p.grid[1], p.pitch, origin=p.origin, bounds=p.command_bounds
-    )
-    if scenario.field.model != "monopole":  # the scenario reader already refuses others
-        raise ValueError(f"unknown field model {scenario.field.model!r}")
-    field = MonopoleField(
-        actuators=actuators,
-        c=np.array([o.c for o in scenario.objects]),
-        b=np.array([o.b for o in scenario.objects]),
-    )
-    bodies = tuple(PointMass(o.effective_mass, dim=scenario.dim) for o in scenario.objects)
+    actuators = build_actuators(scenario)
+    cls = field_class(scenario.field.model)
+    field = cls.from_scenario(scenario, actuators)
+    if field.dim != scenario.dim:
+        raise ValueError(f"field {scenario.field.model!r} is {field.dim}-D, the scenario "
+                         f"{scenario.dim}-D")
+    bodies = tuple(build_body(o, scenario.dim) for o in scenario.objects)
     return Model(actuators=actuators, field=field, bodies=bodies)
