@@ -456,7 +456,27 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Sc
         obstacles=obstacles,
     )
     _validate_geometry(scenario)
+    if field_spec.model != "monopole":
+        _validate_field_model(scenario)
     return scenario
+
+
+def _validate_field_model(s: Scenario) -> None:
+    """Import a field model other than the monopole and let it check its parameters."""
+    from .model.fields import build_actuators, field_class
+
+    try:
+        cls = field_class(s.field.model, s.field.params.get("path"))
+    except ValueError as exc:
+        raise InputError(s.source, "field.model", str(exc).splitlines()[0]) from None
+    try:
+        field_obj = cls.from_scenario(s, build_actuators(s))
+    except (ValueError, TypeError, KeyError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(s.source, "field", msg) from None
+    if getattr(field_obj, "dim", s.dim) != s.dim:
+        raise InputError(s.source, "field.model",
+                         f"is a {field_obj.dim}-D field, the workspace is {s.dim}-D")
 
 
 class _Reader:
@@ -687,6 +707,14 @@ def _read_field(r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any])
             f'plugin is given as "package.module:ClassName")',
         )
     params = {k: v for k, v in doc.items() if k != "model"}
+    if ":" in model:
+        # a plugin's module is looked up on sys.path and in the folder given by `path`
+        # (relative to the scenario file; default: the scenario file's own folder)
+        raw_path = params.get("path", ".")
+        if not isinstance(raw_path, str):
+            raise r.fail("field.path", f"must be a folder name, not {_kind(raw_path)}")
+        base = Path(r.source).parent if r.source and not r.source.startswith("<") else Path()
+        params["path"] = str((base / raw_path).resolve())
     return FieldSpec(model=model, c=0.0, b=0.0, params=params)
 
 

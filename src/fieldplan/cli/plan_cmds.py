@@ -182,6 +182,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         plan.save_csv(csv_path)
     verdict = verify_plan(scenario, plan)
     _print_summary(plan, wall)
+    if plan.solver.extra.get("fallback"):
+        print(f"note        {plan.solver.extra['fallback']}")
     winner = plan.solver.extra.get("recovered_by")
     if winner and len(plan.solver.extra.get("attempts", [])) > 1:
         print(
@@ -240,11 +242,19 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def _print_scenario(s: Scenario) -> None:
     p = s.plan
-    a = s.platform.grid[0] * s.platform.grid[1]
+    from ..model.fields import build_actuators
+
+    a = build_actuators(s).count
+    layout = (
+        f"{s.platform.grid[0]} x {s.platform.grid[1]} actuators ({a})"
+        if s.platform.grid is not None
+        else f"{a} actuators (explicit layout)"
+    )
     horizon = "free" if p.horizon is None else f"{p.horizon:g} s"
+    extra = f", {len(s.obstacles)} obstacles" if s.obstacles else ""
     print(
-        f"scenario    {s.name}: {s.n_objects} objects, {s.platform.grid[0]} x "
-        f"{s.platform.grid[1]} actuators ({a}), D = {s.dim}"
+        f"scenario    {s.name}: {s.n_objects} objects, {layout}, D = {s.dim}, "
+        f"field {s.field.model}{extra}"
     )
     print(
         f"plan        horizon {horizon}, N = {p.n_knots}, {p.integrator}, hold {p.hold}, "

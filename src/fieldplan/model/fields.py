@@ -8,6 +8,7 @@ symbolic derivatives match finite differences.
 from __future__ import annotations
 
 import importlib
+import sys
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -186,8 +187,11 @@ BUILTIN_FIELDS = {
 }
 
 
-def field_class(model: str) -> type:
+def field_class(model: str, path: str | None = None) -> type:
     """The class of a field model: a built-in name or ``"package.module:ClassName"``.
+
+    ``path`` is a folder searched first for a plugin's module (a scenario's ``[field]
+    path``, by default the scenario file's folder); it is added to ``sys.path``.
 
     Raises
     ------
@@ -200,6 +204,8 @@ def field_class(model: str) -> type:
         raise ValueError(f"unknown field model {model!r} (built in: {known}; a plugin is "
                          f"given as \"package.module:ClassName\")")
     module_name, _, class_name = target.partition(":")
+    if path and model not in BUILTIN_FIELDS and path not in sys.path:
+        sys.path.insert(0, path)
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # any import failure of a user's module
@@ -236,7 +242,7 @@ def build_body(o: Any, dim: int) -> Body:
 def build_model(scenario: Scenario) -> Model:
     """The platform model a scenario describes."""
     actuators = build_actuators(scenario)
-    cls = field_class(scenario.field.model)
+    cls = field_class(scenario.field.model, scenario.field.params.get("path"))
     field = cls.from_scenario(scenario, actuators)
     if field.dim != scenario.dim:
         raise ValueError(f"field {scenario.field.model!r} is {field.dim}-D, the scenario "

@@ -353,3 +353,23 @@ def figure_of(ax: Axes) -> Figure:
     fig = ax.get_figure(root=True)
     assert isinstance(fig, Figure)
     return fig
+
+
+def draw_obstacles(ax: Any, obstacles: Any) -> list[Any]:
+    """Draw static obstacles (``[[obstacles]]`` tables of a scenario dict): discs as
+    circles, boxes as rectangles, hatched; in 3D their x-y projection."""
+    from matplotlib.patches import Circle, Rectangle
+
+    artists = []
+    for ob in obstacles or []:
+        style = {"facecolor": "0.35", "edgecolor": "black", "alpha": 0.55, "hatch": "//",
+                 "zorder": 3, "lw": 1.0}
+        if ob.get("shape") in ("disc", "sphere"):
+            c = ob["center"]
+            patch = Circle((c[0], c[1]), ob["radius"], **style)
+        else:
+            lo, hi = ob["lower"], ob["upper"]
+            patch = Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], **style)
+        ax.add_patch(patch)
+        artists.append(patch)
+    return artists

@@ -24,6 +24,7 @@ from .common import (
     COMMAND_CMAP,
     _darken,
     draw_objects,
+    draw_obstacles,
     draw_platform,
     figure_of,
     grid_indices,
@@ -220,6 +221,7 @@ def plot_paths(plan: Plan, ax: Axes | None = None) -> Axes:
         ax = new_axes((6.6, 7.3))
     workspace = workspace_of(_scenario(plan), plan.actuators)
     draw_platform(ax, plan.actuators, workspace, command_bounds=_command_bounds(plan))
+    draw_obstacles(ax, _scenario(plan).get("obstacles"))
 
     xy = _xy(plan)
     m = plan.n_objects
