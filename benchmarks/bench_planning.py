@@ -23,8 +23,8 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from fieldplan import problems
@@ -74,6 +74,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
 
     s = case_scenario(name, init).with_plan(method=method)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     model = build_model(s)
     tr = build_transcription(s, model, method)
     guess = make_guess(s, model)
@@ -84,6 +85,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     else:
         plan = solve_transcription(tr, guess)
     total = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     st = plan.solver
     return {
         "case": name,
@@ -96,6 +98,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
         "init_s": st.init_time,
         "solve_s": st.solve_time,
         "total_s": total,
+        "cpu_s": cpu,
         "iterations": st.iterations,
         "cost": plan.cost,
         "status": st.return_status,
@@ -127,8 +130,9 @@ def _read_rows(path: Path) -> dict[str, dict[str, Any]]:
             row: dict[str, Any] = dict(r)
             for k in ("M", "N", "A", "repeats", "iterations"):
                 row[k] = int(float(r[k]))
-            for k in ("build_s", "init_s", "solve_s", "total_s", "peak_mib", "cost"):
-                row[k] = float(r[k])
+            for k in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "peak_mib", "cost"):
+                if r.get(k):
+                    row[k] = float(r[k])
             row["verified"] = r["verified"] == "True"
             row.pop("speedup", None)
             row.pop("cost_gap", None)
@@ -141,8 +145,10 @@ def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
     if not ok:
         return dict(runs[0], repeats=0)
     row = dict(ok[0])
-    for key in ("build_s", "init_s", "solve_s", "total_s", "iterations", "cost", "peak_mib"):
-        row[key] = statistics.median(r[key] for r in ok)
+    for key in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "iterations", "cost",
+                "peak_mib"):
+        if all(key in r for r in ok):
+            row[key] = statistics.median(r[key] for r in ok)
     row["verified"] = all(r["verified"] for r in ok)
     row["repeats"] = len(ok)
     return row
@@ -150,7 +156,7 @@ def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 COLUMNS = [
     "case", "method", "init", "M", "N", "A", "repeats", "build_s", "init_s", "solve_s", "total_s",
-    "iterations", "peak_mib", "cost", "cost_gap", "speedup", "verified", "status",
+    "cpu_s", "iterations", "peak_mib", "cost", "cost_gap", "speedup", "verified", "status",
 ]
 
 
@@ -172,7 +178,9 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, command: str) -> None:
         "",
         f"Command: `{command}`",
         "",
-        "Medians over the repeats; times in s, memory in MiB (VmHWM of the run's process);",
+        "Medians over the repeats; times in s (`cpu_s`: CPU time of the run's process, which",
+        "is less sensitive to other load on the machine), memory in MiB (VmHWM of the run's",
+        "process);",
         "`cost_gap` = cost / baseline cost - 1 and `speedup` = baseline total / total, both",
         "against the baseline of the same run; `skipped` rows were not run.",
         "",

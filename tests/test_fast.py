@@ -165,3 +165,75 @@ def test_derivatives_against_casadi() -> None:
     hess = fns.hess_lag(z, [], 1.5, lam)
     np.testing.assert_allclose(np.asarray(ca.densify(hess)), np.asarray(ca.densify(hess_ref)),
                                atol=1e-8, rtol=1e-8)
+
+
+def test_local_coil_derivatives() -> None:
+    """Coil locality: with every coil the rows equal the full ones; with a few coils the
+    hand-assembled Jacobian and Hessian still equal CasADi's AD of the same g."""
+    import casadi as ca
+
+    from fieldplan.fast import nearest_coils
+    from fieldplan.notation import pair_indices
+
+    s = scenario(*THREE, sample_time=0.1)
+    model = build_model(s)
+    tr = build_fast(s, model)
+    problem = tr.options["_fast"]
+    rng = np.random.default_rng(1)
+    z = rng.uniform(0.2, 0.8, tr.blocks.total)
+    pos = tr.unpack(z)["states"][:-1, :, 0::2]
+    coils = model.actuators.positions
+    for count in (model.actuators.count, 5):
+        slots = nearest_coils(coils, pos, count)
+        stage = problem.local_stage_group(s, model, tr.scaling, slots)
+        fns, lbg, _, _ = problem.functions(s, tr.scaling, pair_indices(3), stage)
+        g = np.asarray(ca.Function("g", [fns.z], [fns.g])(z)).ravel()
+        if count == model.actuators.count:
+            np.testing.assert_allclose(g, tr.g_function(z), atol=1e-12)
+        lam = rng.normal(size=len(lbg))
+        jac_ref = ca.Function("j", [fns.z], [ca.jacobian(fns.g, fns.z)])(z)
+        _, jac = fns.jac_g(z, [])
+        np.testing.assert_allclose(np.asarray(ca.densify(jac)), np.asarray(ca.densify(jac_ref)),
+                                   atol=1e-9)
+        lag = 0.5 * fns.f + ca.dot(ca.MX(lam), fns.g)
+        hess_ref = ca.Function("h", [fns.z], [ca.triu(ca.hessian(lag, fns.z)[0])])(z)
+        hess = fns.hess_lag(z, [], 0.5, lam)
+        np.testing.assert_allclose(np.asarray(ca.densify(hess)),
+                                   np.asarray(ca.densify(hess_ref)), atol=1e-8)
+
+
+def test_local_coils_end_on_the_exact_model() -> None:
+    """With coil locality the last round uses every coil: the plan passes the checker and
+    the dropped coils' force was measured."""
+    s = scenario(*SWAP2, grid=6)
+    model = build_model(s)
+    plan = plan_fast(build_fast(s, model, settings=FastSettings(coils=9)), make_guess(s, model))
+    assert_verified(s, plan)
+    ex = plan.solver.extra
+    assert ex["coils"][0] == 9 and ex["coils"][-1] == model.actuators.count
+    assert "local_force_error" in ex
+
+
+def test_straighten_keeps_pairs_clear() -> None:
+    """The straightening of RRT paths keeps every pair clear at every knot and shortens
+    a detour."""
+    from fieldplan.fast_solve import _clearances
+    from fieldplan.initializers.rrt import straighten_paths
+
+    s = scenario(*SWAP2)
+    n = 51
+    t = np.linspace(0.0, 1.0, n)
+    pos = np.zeros((n, 2, 2))
+    pos[:, 0, 0] = 0.075 * t
+    pos[:, 1, 0] = 0.075 * (1 - t)
+    pos[:, 0, 1] = 0.0375 + 0.03 * np.sin(np.pi * t)  # ball 0 detours far above
+    pos[:, 1, 1] = 0.0375 - 0.01 * np.sin(np.pi * t)
+    lo, hi = s.center_bounds()
+    pos = np.clip(pos, lo[None], hi[None])
+    out = straighten_paths(s, pos)
+    assert np.all(_clearances(s, out) > 0)
+    np.testing.assert_allclose(out[[0, -1]], pos[[0, -1]])
+    length = np.sum(np.linalg.norm(np.diff(out, axis=0), axis=2))
+    assert length < np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2))
+    # ball 0 still passes above ball 1
+    assert np.all(out[n // 2, 0, 1] > out[n // 2, 1, 1])

@@ -12,34 +12,36 @@ from .plan import Plan
 from .scenario import Scenario
 
 
-def peak_acceleration(scenario: Scenario, j: int, samples: int = 41) -> float:
-    """An upper bound of the acceleration the field can give object ``j`` anywhere, m/s^2.
+def peak_force(scenario: Scenario, j: int, samples: int = 41) -> float | None:
+    """An upper bound of the force the field can exert on object ``j`` anywhere, N, or
+    None when the field is not linear in the commands (no cheap bound then).
 
     With every command at its largest magnitude, ``|F| <= sum_k |G_k(p)| max|v|``
-    (triangle inequality); the bound is the maximum of that over a grid of positions.
+    (triangle inequality); the bound is the maximum of that over a grid of positions,
+    padded by one actuator's peak force for what the grid may miss between samples.
     """
     model = build_model(scenario)
+    field = model.field
+    if not field.linear_in_command:
+        return None
     lo, hi = scenario.center_bounds()
     axes = [np.linspace(lo[j, a], hi[j, a], samples) for a in range(scenario.dim)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, scenario.dim)
     vmax = max(abs(model.actuators.lower), abs(model.actuators.upper))
     best = 0.0
     for p in grid:
-        g = model.field.gains(j, p)  # (A, D)
+        g = field.gains(j, p)  # (A, D)
         best = max(best, float(np.sum(np.linalg.norm(g, axis=1))) * vmax)
-    # a coarse grid can miss the peak between samples: pad by the peak single-coil force
-    o = scenario.objects[j]
-    d = o.b / math.sqrt(5)
-    best += o.c * d / (d * d + o.b * o.b) ** 3 * vmax
-    return best / o.effective_mass
+    return best + field.force_scale(j)
 
 
 def precheck(scenario: Scenario) -> list[str]:
     """Objects that provably cannot reach their goal in the horizon.
 
     Rest-to-rest over a distance ``L`` with acceleration at most ``a`` takes at least
-    ``2 sqrt(L / a)`` (bang-bang). Only necessary conditions are checked, so an empty list
-    does not promise that a plan exists.
+    ``2 sqrt(L / a)`` (bang-bang; drag only makes it slower); an overdamped particle with
+    drag ``gamma`` moves at most at ``F / gamma``, so it needs ``L gamma / F``. Only
+    necessary conditions are checked, so an empty list does not promise that a plan exists.
     """
     p = scenario.plan
     horizon = p.horizon if p.horizon is not None else p.max_horizon
@@ -50,15 +52,23 @@ def precheck(scenario: Scenario) -> list[str]:
         dist = float(np.linalg.norm(np.subtract(o.goal, o.start))) - o.goal_tolerance
         if dist <= 0:
             continue
-        a = peak_acceleration(scenario, j)
-        v0 = float(np.linalg.norm(o.start_velocity)) + float(np.linalg.norm(o.goal_velocity))
-        need = 2.0 * math.sqrt(dist / a) - v0 / a if a > 0 else math.inf
+        f = peak_force(scenario, j)
+        if f is None or f <= 0:
+            continue
+        if o.body == "overdamped":
+            need = dist * o.drag / f
+            what = f"at most {f / o.drag * 1e3:.3g} mm/s"
+        else:
+            a = f / o.effective_mass
+            v0 = float(np.linalg.norm(o.start_velocity)) + float(np.linalg.norm(o.goal_velocity))
+            need = 2.0 * math.sqrt(dist / a) - v0 / a
+            what = f"at most {a:.3g} m/s^2"
         if need > horizon:
             lo_b, hi_b = scenario.platform.command_bounds
             out.append(
                 f"object {j} cannot reach its goal in {horizon:g} s with commands in "
-                f"[{lo_b:g}, {hi_b:g}]: even the strongest field gives it at most "
-                f"{a:.3g} m/s^2, so the {dist * 1e3:.0f} mm take about {need:.2g} s or more"
+                f"[{lo_b:g}, {hi_b:g}]: even the strongest field gives it {what}, so the "
+                f"{dist * 1e3:.3g} mm take about {need:.2g} s or more"
             )
     return out
 
@@ -90,9 +100,15 @@ def _when(r: list[tuple[float, float]]) -> str:
     return ", ".join(parts)
 
 
-def diagnose(scenario: Scenario, plan: Plan, tol: float = 1e-5) -> list[str]:
-    """What the best iterate of a failed solve still violates, in plain words."""
-    from .verify import verify_plan
+def diagnose(scenario: Scenario, plan: Plan, tol: float | None = None) -> list[str]:
+    """What the best iterate of a failed solve still violates, in plain words.
+
+    ``tol`` is the length below which a violation is ignored (default: 10 times the
+    checker's position tolerance for this platform)."""
+    from .verify import tolerances, verify_plan
+
+    if tol is None:
+        tol = 10 * tolerances(scenario)["position"]
 
     msgs: list[str] = []
     pos = plan.positions()

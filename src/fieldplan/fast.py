@@ -13,6 +13,10 @@ blocks), written so that it is cheap to differentiate and to solve:
   SX Functions of one stage (``x[n], x[n+1], v[n]``) or one knot (collisions), mapped over
   the horizon and assembled into the global sparse matrices with constant index maps, so
   derivatives are built once per stage, not for the whole graph.
+- **Coil locality**: :func:`_local_stage_kernel` is the same stage with each ball seeing
+  only ``K`` nearby coils (their commands are chosen per stage through the index map, their
+  positions are a constant parameter of the kernel); :mod:`fieldplan.fast_solve` solves
+  with it first and polishes on the exact model.
 - **Pair screening** (:mod:`fieldplan.fast_solve`): collision rows only for pairs that come
   close in the current iterate; every pair is checked on the solution and the solve is
   repeated, warm-started, with the violated pairs added.

@@ -11,7 +11,14 @@
    in the current iterate get collision rows; the solution is checked against every pair
    and the solve repeated, warm-started, with the violated pairs added, until no pair is
    violated (at most ``max_rounds`` times, then every pair is constrained).
-3. **IPOPT** with the stage-wise derivatives of :mod:`fieldplan.fast` and MUMPS without
+3. **Coil locality** (``FastSettings.coils``): the monopole force decays like ``r^-5``, so
+   the rounds above first run with each ball seeing only its ``coils`` nearest coils at each
+   stage (chosen on the current iterate), which makes the force rows and the Lagrangian
+   Hessian ``A / coils`` times sparser; the force of the dropped coils is then measured on
+   the solution (``extra["local_force_error"]``, relative to the peak coil force) and a last
+   round with every coil, warm-started from the local solution and its multipliers, makes
+   the plan solve the exact model to the IPOPT tolerance.
+4. **IPOPT** with the stage-wise derivatives of :mod:`fieldplan.fast` and MUMPS without
    its own scaling (``mumps_scaling = 0``, ``mumps_permuting_scaling = 0``), which cuts
    the linear-solver time about four-fold on these KKT systems.
 """
@@ -26,8 +33,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .initializers import InitialGuess, states_from_positions
 from .fast import nearest_coils
+from .initializers import InitialGuess, states_from_positions
 from .notation import pair_indices
 from .scenario import Scenario
 from .solve import IterationCallback
@@ -223,8 +230,9 @@ def solve_fast(
     iterations
         IPOPT iterations over all rounds.
     extra
-        ``rounds``, ``pairs`` per round, ``warm_start_time``, ``setup_time``,
-        ``t_wall_*`` function times, ``warm_start_cost``.
+        ``rounds``, ``pairs``, ``coils``, ``round_iterations`` and ``round_time`` (CPU s)
+        per round, ``local_force_error``, ``warm_start_time``, ``setup_time``,
+        ``t_wall_*`` function times.
     """
     problem = tr.options["_fast"]
     settings = problem.settings
@@ -236,7 +244,8 @@ def solve_fast(
 
     # --- warm start: bent, smoothed, collision-free paths; commands as guessed
     positions = guess.states[..., 0::2]
-    if scenario.n_objects > 1:
+    from_plan = guess.init.startswith("warm")  # a plan's own states and commands: keep them
+    if scenario.n_objects > 1 and not from_plan:
         positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
         if settings.smooth:
             positions = smooth_paths(scenario, positions)
@@ -284,8 +293,9 @@ def solve_fast(
         )
         opts = fast_ipopt_options(scenario)
         opts.update(fns.solver_options())
-        opts["iteration_callback"] = cb
-        if rnd > 0:
+        if progress is not None or should_stop is not None:  # costs ~10 ms per iteration
+            opts["iteration_callback"] = cb
+        if rnd > 0 or from_plan:
             opts.update(WARM_OPTIONS)
         opts.update(solver_options or {})
         solver = ca.nlpsol("fieldplan_fast", "ipopt", {"x": fns.z, "f": fns.f, "g": fns.g}, opts)

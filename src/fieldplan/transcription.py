@@ -178,9 +178,13 @@ class Transcription:
         pos = states[:-1, :, 0::2]
         out = np.empty((n - 1, m, d))
         field_ = self.model.field
+        batched = getattr(field_, "all_gains", None) if field_.linear_in_command else None
         for k in range(n - 1):
-            g = field_.all_gains(pos[k])  # (M, A, D)
-            out[k] = np.einsum("mad,a->md", g, commands[k])
+            if batched is not None:
+                out[k] = np.einsum("mad,a->md", batched(pos[k]), commands[k])
+            else:
+                for j in range(m):
+                    out[k, j] = field_.force(j, pos[k, j], commands[k])
         return out
 
     def violation(self, z: np.ndarray, g: np.ndarray | None = None) -> float:

@@ -16,7 +16,8 @@ import numpy as np
 from .plan import Plan
 from .scenario import Scenario
 
-#: Tolerances of the checks (SI units).
+#: Tolerances of the checks, for the Magman platform (25 mm pitch), SI units. Lengths and
+#: velocities scale with the platform: see :func:`tolerances`.
 TOLERANCES = {
     "position": 1e-6,  # m: dynamics defect, start and goal
     "velocity": 1e-5,  # m/s
@@ -25,6 +26,18 @@ TOLERANCES = {
     "clearance": 1e-6,  # m
     "cost_rel": 1e-6,
 }
+#: The pitch the length tolerances above are stated for, m.
+REFERENCE_PITCH = 0.025
+
+
+def tolerances(scenario: Scenario) -> dict[str, float]:
+    """:data:`TOLERANCES` with lengths and velocities scaled by the actuator pitch, so that a
+    micro-scale platform (100 um pitch) is checked as strictly as Magman (25 mm)."""
+    k = scenario.platform.pitch / REFERENCE_PITCH
+    out = dict(TOLERANCES)
+    for key in ("position", "velocity", "clearance"):
+        out[key] = TOLERANCES[key] * k
+    return out
 #: Sub-steps per time step for the check between knots.
 SUBSTEPS = 10
 
@@ -169,7 +182,7 @@ def expected_actuators(s: Scenario) -> np.ndarray:
 def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     """Re-check a plan: dynamics defect, bounds, collisions at and between knots, start,
     goals, force consistency and cost."""
-    tol = TOLERANCES
+    tol = tolerances(scenario)
     checks: list[Check] = []
     s = scenario
     m, d = s.n_objects, s.dim

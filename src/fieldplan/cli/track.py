@@ -1,7 +1,12 @@
 """``fieldplan track``: execute a plan in closed loop on the simulated platform.
 
-Exit codes: 0 ok; 1 a ball-ball contact happened or a run failed; 2 bad input (raised as
-:class:`~fieldplan.errors.InputError` and printed in one line by the main command line).
+Exit codes: 0 ok; 1 a contact (ball-ball, or with a static obstacle) happened or a run
+failed; 2 bad input (raised as :class:`~fieldplan.errors.InputError` and printed in one line
+by the main command line).
+
+Any field and body of the model work; the default mismatch depends on the plan's field:
+:data:`~fieldplan.tracking.settings.CLI_MISMATCH` for the monopole (its ``c``, ``b``),
+:data:`~fieldplan.tracking.settings.CLI_MISMATCH_GENERIC` (a relative force gain) otherwise.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ import argparse
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +25,7 @@ from ..errors import InputError
 from ..tracking.settings import (
     CLI_DELAY,
     CLI_MISMATCH,
+    CLI_MISMATCH_GENERIC,
     CLI_NOISE,
     MISMATCH_HELP,
     AllocationSettings,
@@ -31,9 +38,11 @@ from ..tracking.settings import (
 EXIT_OK, EXIT_CONTACT_OR_FAILED = 0, 1
 
 _DESCRIPTION = """\
-Execute PLAN.json in closed loop (paper III.B) on a simulated Magman platform: velocity
-filter H(z) = (z-1)/(T z + Ts - T), LQR feedback around the planned forces, coil commands
-from a bounded least-squares allocation (DAQP) at every 10 ms step, balls integrated at 1 ms.
+Execute PLAN.json in closed loop (paper III.B) on a simulated platform (any field and body of
+the model: Magman's monopole coils, dielectrophoresis, plugins; point, drag or overdamped
+bodies; 2D or 3D): velocity filter H(z) = (z-1)/(T z + Ts - T), LQR feedback around the
+planned forces, actuator commands from a bounded least-squares allocation (DAQP; linearized
+in the command for fields not linear in it) at every step, objects integrated at 1 ms.
 """
 
 _EPILOG = (
@@ -44,7 +53,11 @@ default plant (the model mismatch is on unless --no-mismatch or --ideal):
       peak force by ~9 %), c_spread=5 % per-ball spread drawn per run, viscous damping
       0.01 N s/m (a decay time m_e/d of about 0.6 s for a 10 mm ball), rolling resistance
       C_rr=0.002. A harsher plant: --mismatch c=0.1,b=0.05,damping=0.031
-  --noise {CLI_NOISE:g} m (camera, per axis)   --delay {CLI_DELAY} sample(s)
+  fields other than the monopole: --mismatch {CLI_MISMATCH_GENERIC.describe()}
+      (c, b, c_spread are the monopole's and refused there; damping and rolling act on
+      bodies with mass only)
+  --noise {CLI_NOISE:g} m (camera, per axis; on a workspace smaller than Magman's 0.2 m,
+      0.1 % of its larger side)   --delay {CLI_DELAY} sample(s)
 
 mismatch names (--mismatch sets only the names it gives; the others keep the default
 above, or zero after --no-mismatch):
@@ -150,9 +163,12 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run_track)
 
 
-def settings_from_args(args: argparse.Namespace) -> TrackSettings:
-    """The :class:`TrackSettings` the options describe (``InputError`` for bad values)."""
-    mismatch = Mismatch() if (args.no_mismatch or args.ideal) else CLI_MISMATCH
+def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") -> TrackSettings:
+    """The :class:`TrackSettings` the options describe (``InputError`` for bad values).
+
+    ``field_model`` (the plan's ``[field] model``) picks the default mismatch."""
+    default = CLI_MISMATCH if field_model == "monopole" else CLI_MISMATCH_GENERIC
+    mismatch = Mismatch() if (args.no_mismatch or args.ideal) else default
     for spec in args.mismatch:
         try:
             mismatch = Mismatch.parse(spec, base=mismatch)
@@ -188,6 +204,28 @@ def settings_from_args(args: argparse.Namespace) -> TrackSettings:
         raise InputError("options", None, str(exc)) from None
 
 
+def _scaled_noise(
+    settings: TrackSettings, args: argparse.Namespace, scenario: Any
+) -> TrackSettings:
+    """The default camera noise, 0.2 mm, is 0.1 % of Magman's 200 mm workspace; on a smaller
+    workspace (a 3D volume, a DEP chip of 0.4 mm) the default is 0.1 % of its larger side."""
+    if args.noise is not None or args.ideal:
+        return settings
+    try:
+        lo, hi = scenario["platform"]["workspace"]
+        size = float(max(np.subtract(hi, lo)))
+    except (KeyError, TypeError, ValueError):
+        return settings
+    if not (math.isfinite(size) and 0 < size < MAGMAN_SIZE):
+        return settings
+    plant = replace(settings.plant, noise=CLI_NOISE * size / MAGMAN_SIZE)
+    return replace(settings, plant=plant)
+
+
+#: Larger side of Magman's workspace, m: the default camera noise is stated for it.
+MAGMAN_SIZE = 0.2
+
+
 def _check_output(path: str | None, option: str, suffixes: tuple[str, ...]) -> None:
     if path is None:
         return
@@ -220,6 +258,21 @@ def run_track(args: argparse.Namespace) -> int:
                 args.animate, None, "MP4 needs ffmpeg, which is not installed; use a .gif"
             )
     plan = load_plan(args.plan)
+    try:
+        field_model = str(plan.scenario["field"]["model"])
+    except (KeyError, TypeError):
+        field_model = "monopole"
+    settings = _scaled_noise(settings, args, plan.scenario)
+    if field_model != "monopole":
+        settings = settings_from_args(args, field_model)
+        settings = _scaled_noise(settings, args, plan.scenario)
+        if settings.plant.mismatch.monopole_only:
+            raise InputError(
+                "--mismatch",
+                None,
+                f"c, b and c_spread are constants of the "
+                f"monopole field, not of {field_model!r}: use gain and gain_spread",
+            )
     if not plan.status.ok:
         print(
             f"fieldplan track: warning: the plan is not solved ({plan.status.describe()}); "
@@ -279,7 +332,9 @@ def run_track(args: argparse.Namespace) -> int:
         from ..plots.run import animate_run
 
         animate_run(main, args.animate)
-    contacts = sum(o.run.n_contacts for o in outcomes if o.run is not None)
+    contacts = sum(
+        o.run.n_contacts + len(o.run.obstacle_contacts) for o in outcomes if o.run is not None
+    )
     return EXIT_CONTACT_OR_FAILED if (contacts or failed) else EXIT_OK
 
 
@@ -315,6 +370,11 @@ def summary_table(run: Any) -> str:
     lines.append(
         f"contacts {run.n_contacts}"
         + (f" (all runs: {int(ens.contacts.sum())})" if ens is not None else "")
+        + (
+            f", obstacle contacts {len(run.obstacle_contacts)}"
+            if run.scenario.get("obstacles")
+            else ""
+        )
         + f", saturated steps {run.saturated_steps}/{len(run.saturated)}"
         + (f" (all runs: {int(ens.saturated_steps.sum())})" if ens is not None else "")
         + (f", min clearance {1e3 * clear:.2f} mm" if math.isfinite(clear) else "")

@@ -12,6 +12,8 @@ eq. (24) allows at every knot. This stays deterministic.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..notation import pair_indices
@@ -97,6 +99,19 @@ def straighten_paths(
     return p
 
 
+def _obstacle_checks(scenario: Scenario) -> list[Any] | None:
+    """Validity predicates ``positions (M, D) -> bool`` for the scenario's obstacles: every
+    object keeps its radius plus the safety margin from every obstacle."""
+    if not scenario.obstacles:
+        return None
+    clearance = scenario.radii() + scenario.plan.safety_margin
+
+    def check(ob: Any) -> Any:
+        return lambda positions: bool(np.all(ob.distance(positions) >= clearance))
+
+    return [check(ob) for ob in scenario.obstacles]
+
+
 class RRTInitializer:
     """Collision-free paths in the joint configuration space (OMPL RRT-Connect)."""
 
@@ -132,6 +147,7 @@ class RRTInitializer:
                     seed=seed + k,
                     time_limit=self.time_limit if best is None else self.time_limit / 4,
                     planner=self.planner,
+                    obstacles=_obstacle_checks(scenario),
                 )
             except RRTFailure as exc:
                 last_error = exc

@@ -36,11 +36,17 @@ analytically below, in NumPy and in CasADi alike. Shapes: ``position (D,)``, ``c
 (A,)``, ``force (D,)``; electrodes ``(A, 3)`` after lifting to 3D.
 
 Defaults are for ~10 um polystyrene beads in water on an array with a ~100 um pitch:
-``voltage = 1 V`` RMS, ``electrode_size = 20 um``, ``height = 20 um``, relative
+``voltage = 3 V`` RMS, ``electrode_size = 50 um`` (half the pitch, so that the fields of
+neighbouring electrodes overlap), ``height = 30 um`` (an nDEP-levitated bead), relative
 permittivity 78 and ``Re K = -0.47`` (polystyrene, eps_r 2.5, well above the crossover
-frequency), so ``Gamma = -2.0e-25 F m^2`` for ``r = 5 um``; the peak force of one
-electrode at full command is ~3 pN, which moves a bead with Stokes drag
-``6 pi mu r = 9.4e-8 N s/m`` at ~30 um/s.
+frequency), so ``Gamma = -2.55e-25 F m^2`` for ``r = 5 um``; the peak force of one
+electrode at full command is 2.0 pN (at 50 um from its axis), which moves a bead with
+Stokes drag ``6 pi mu r = 9.4e-8 N s/m`` (water, ``mu = 1 mPa s``) at ~22 um/s.
+
+Sources: T. B. Jones, *Electromechanics of Particles*, Cambridge 1995, ch. 3; R. Pethig,
+"Dielectrophoresis: status of the theory, technology, and applications", Biomicrofluidics
+4, 022811 (2010); H. Morgan and N. G. Green, *AC Electrokinetics*, RSP 2003 (polystyrene
+beads, nDEP, K ~ -0.5 at high frequency).
 """
 
 from __future__ import annotations
@@ -60,9 +66,9 @@ from .actuators import ActuatorArray
 EPS0 = 8.8541878128e-12
 #: ``[field]`` keys and their defaults (SI units).
 FIELD_DEFAULTS = {
-    "voltage": 1.0,  # V (RMS) at full command
-    "electrode_size": 20e-6,  # m
-    "height": 20e-6,  # m, particle center above the electrode plane (2D)
+    "voltage": 3.0,  # V (RMS) at full command
+    "electrode_size": 50e-6,  # m, about half the pitch
+    "height": 30e-6,  # m, particle center above the electrode plane (2D)
     "permittivity": 78.0,  # relative permittivity of the medium (water)
     "clausius_mossotti": -0.47,  # Re K of polystyrene in water (nDEP)
 }
@@ -201,16 +207,18 @@ class DielectrophoresisField:
     def force_scale(self, j: int) -> float:
         """Peak force of one electrode at full command on object ``j`` at ``height``, N.
 
-        ``|E_k|^2 = V0^2 a^2 / (rho^2 + h^2 + a^2)^2 (rho^2 + h^2)``; its radial derivative
-        is maximized over ``rho`` on a fine grid (a one-dimensional, smooth function).
+        ``|E_k|^2 = V0^2 a^2 q / s^3`` with ``q = rho^2 + h^2``, ``s = q + a^2``; the
+        in-plane (2D) or full (3D) gradient is maximized over the distance ``rho`` from
+        the electrode's axis on a fine grid (a one-dimensional, smooth function).
         """
         a, h = self.electrode_size, self.height
         vmax = max(abs(self.actuators.lower), abs(self.actuators.upper))
         rho = np.linspace(0.0, 10.0 * max(a, h), 4001)
         q = rho**2 + h**2
         s = q + a * a
-        # d/drho [q / s^3] = 2 rho (s - 3 q) / s^4
-        grad = 2.0 * rho * (s - 3.0 * q) / s**4
+        # d/drho [q / s^3] = 2 rho (s - 3 q) / s^4, d/dz: the same with z = h for rho
+        lever = rho if self.dim == 2 else np.sqrt(q)
+        grad = 2.0 * lever * (s - 3.0 * q) / s**4
         return float(abs(self.gamma[j]) * (self.voltage * a * vmax) ** 2 * np.max(np.abs(grad)))
 
     # ------------------------------------------------------------------ symbolic

@@ -8,6 +8,10 @@
 - :func:`animate_run`: the balls moving over the coil grid, each coil shaded by its command,
   planned paths faint behind; GIF (matplotlib's PillowWriter) or MP4 (where ffmpeg exists).
 
+Any workspace dimension and actuator layout: in 3D the figures show the x-y projection (and
+say so in their titles), an explicit actuator list (no grid) is drawn as it is, and static
+obstacles of the run's scenario (discs, boxes) are drawn in grey.
+
 Only :class:`matplotlib.figure.Figure` is used (headless). The plots read runs, never change them.
 """
 
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
 from .common import draw_objects, draw_platform, object_colors, workspace_of
 
@@ -37,6 +42,41 @@ def _bounds(run: Any) -> tuple[float, float]:
         return 0.0, 1.0
 
 
+def _dim(run: Any) -> int:
+    return int(np.shape(run.reference)[-1] // 2)
+
+
+def _projection(run: Any) -> str:
+    """``" (x-y projection)"`` for a 3D run, else nothing."""
+    return " (x-y projection)" if _dim(run) == 3 else ""
+
+
+def _draw_obstacles(ax: Axes, run: Any) -> None:
+    """Static obstacles of the run's scenario, in the x-y plane."""
+    try:
+        obstacles = list(run.scenario.get("obstacles", []))
+    except AttributeError:
+        return
+    for ob in obstacles:
+        try:
+            if ob.get("shape") in ("disc", "sphere"):
+                c = ob["center"]
+                patch: Any = Circle((float(c[0]), float(c[1])), float(ob["radius"]))
+            elif ob.get("shape") == "box":
+                lo, hi = ob["lower"], ob["upper"]
+                patch = Rectangle(
+                    (float(lo[0]), float(lo[1])),
+                    float(hi[0]) - float(lo[0]),
+                    float(hi[1]) - float(lo[1]),
+                )
+            else:
+                continue
+        except (KeyError, TypeError, ValueError, IndexError):
+            continue
+        patch.set(facecolor="0.55", edgecolor="0.3", alpha=0.6, zorder=1.5)
+        ax.add_patch(patch)
+
+
 def _executed(run: Any) -> np.ndarray:
     """``(N, M, D)`` executed positions: the true state, or the camera where it is unknown."""
     act = np.asarray(run.actual)[..., 0::2]
@@ -48,6 +88,7 @@ def plot_run_paths(run: Any, ax: Axes | None = None) -> Axes:
     if ax is None:
         ax = Figure(figsize=(6.0, 6.0), layout="constrained").add_subplot()
     draw_platform(ax, run.actuators, _workspace(run), command_bounds=_bounds(run))
+    _draw_obstacles(ax, run)
     ref = np.asarray(run.reference)[..., 0::2]
     exe = _executed(run)
     colors = object_colors(run.n_objects)
@@ -59,7 +100,9 @@ def plot_run_paths(run: Any, ax: Axes | None = None) -> Axes:
     ax.plot([], [], "k--", lw=1.2, label="planned")
     ax.plot([], [], "k-", lw=1.8, label="executed")
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    ax.set_title(f"planned vs executed, mean NRMSE {100 * float(np.mean(run.nrmse)):.2f} %")
+    ax.set_title(
+        f"planned vs executed{_projection(run)}, mean NRMSE {100 * float(np.mean(run.nrmse)):.2f} %"
+    )
     return ax
 
 
@@ -162,6 +205,9 @@ def animate_run(
         commands=np.asarray(run.commands)[0],
     )
     coils = plat.coils if hasattr(plat, "coils") else plat[1]
+    _draw_obstacles(ax, run)
+    if _projection(run):
+        ax.set_title("x-y projection", fontsize=9)
     ref = np.asarray(run.reference)[..., 0::2]
     exe = _executed(run)
     colors = object_colors(run.n_objects)

@@ -32,6 +32,18 @@ one sample of camera delay the loop's spectral radius is 1.01-1.03 (unstable) fo
 constant tried; :class:`~fieldplan.tracking.tracker.Tracker` therefore predicts the delayed
 estimate forward (``ControllerSettings.delay_compensation``), which the command line sets to
 the stated delay.
+
+Other bodies (:func:`body_model`, :func:`body_gain`), each discretized with a zero-order hold
+at ``Ts`` and weighted with the same ``Q`` blocks and ``R``:
+
+- drag mass ``m x'' = F - gamma x'``: per axis ``A = [[0, 1], [0, -gamma/m]]``,
+  ``B = [0, 1/m]`` (matrix exponential), ``Q = diag(q0, q1)`` per axis, ``R = r``;
+- overdamped ``gamma x' = F``: the state is the position only, ``x[n+1] = x[n] + Ts u /
+  gamma``; ``Q = q0`` (the position block of the paper's ``Q``), ``R = r``. The gain is
+  returned in the ``(D, 2D)`` layout with zero velocity columns, so the velocity estimate
+  never enters. ``"acceleration"`` designs per unit drag (the input is a velocity) and
+  multiplies by ``gamma``, as the point mass's designs per unit mass. With the ``"force"``
+  reading and a microscopic drag the position loop is near deadbeat (force is cheap in N).
 """
 
 from __future__ import annotations
@@ -120,3 +132,65 @@ def tracking_gain(
         k, _ = dlqr(a, b, qm, rm)
         return k
     raise ValueError(f"lqr_input must be 'acceleration' or 'force', not {lqr_input!r}")
+
+
+def body_model(
+    body: object, sample_time: float, per_unit: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold ``(A, B)`` of one body's dynamics at ``Ts`` on the full interleaved
+    state ``(2D,)`` under a force ``(D,)`` (an overdamped body's velocity rows are zero).
+
+    ``per_unit``: design model per unit mass (or drag): ``B`` without the ``1 / m_e``
+    (``1 / gamma``) factor.
+    """
+    kind = getattr(body, "kind", "")
+    dim = int(getattr(body, "dim", 2))
+    ts = float(sample_time)
+    if kind == "point":
+        return double_integrator(ts, dim, 1.0 if per_unit else float(body.effective_mass))
+    if kind == "drag":
+        m = float(body.effective_mass)
+        rate = float(body.drag) / m
+        cont = np.array(
+            [[0.0, 1.0, 0.0], [0.0, -rate, 1.0 if per_unit else 1.0 / m], [0.0, 0.0, 0.0]]
+        )
+        e = scipy.linalg.expm(cont * ts)
+        a1, b1 = e[:2, :2], e[:2, 2:]
+        return np.kron(np.eye(dim), a1), np.kron(np.eye(dim), b1)
+    if kind == "overdamped":
+        gain = ts if per_unit else ts / float(body.drag)
+        a1 = np.array([[1.0, 0.0], [0.0, 0.0]])
+        b1 = np.array([[gain], [0.0]])
+        return np.kron(np.eye(dim), a1), np.kron(np.eye(dim), b1)
+    raise ValueError(f"no LQR design for body {kind!r} (known: point, drag, overdamped)")
+
+
+def body_gain(
+    body: object,
+    sample_time: float,
+    q: tuple[float, float] = (2.0, 3.0),
+    r: float = 2.0,
+    lqr_input: str = "force",
+) -> np.ndarray:
+    """Force-feedback gain ``(D, 2D)`` of one body (eq. 29): the point mass as
+    :func:`tracking_gain`, the drag mass and the overdamped body as in the module docstring.
+    """
+    kind = getattr(body, "kind", "")
+    dim = int(getattr(body, "dim", 2))
+    if lqr_input not in ("acceleration", "force"):
+        raise ValueError(f"lqr_input must be 'acceleration' or 'force', not {lqr_input!r}")
+    if kind == "point":
+        return tracking_gain(sample_time, dim, q, r, lqr_input, float(body.effective_mass))
+    per_unit = lqr_input == "acceleration"
+    a, b = body_model(body, sample_time, per_unit)
+    rm = float(r) * np.eye(dim)
+    if kind == "drag":
+        qm = np.diag(np.tile(np.asarray(q, dtype=float), dim))
+        k, _ = dlqr(a, b, qm, rm)
+        return float(body.effective_mass) * k if per_unit else k
+    # overdamped: the position-only system
+    pos = np.arange(0, 2 * dim, 2)
+    k_pos, _ = dlqr(a[np.ix_(pos, pos)], b[pos], float(q[0]) * np.eye(dim), rm)
+    k = np.zeros((dim, 2 * dim))
+    k[:, pos] = float(body.drag) * k_pos if per_unit else k_pos
+    return k

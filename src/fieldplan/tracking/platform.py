@@ -1,20 +1,32 @@
 """The platform the tracker drives: a small :class:`Platform` protocol and a simulator of it.
 
-:class:`SimulatedPlatform` integrates the balls with RK4 at a fine step (1 ms by default)
-under the force of the coil commands, held constant over each control period ``Ts`` (the force
-is re-evaluated along the path: the *command*, not the force, is what a coil driver holds).
-Its field constants may differ from the planner's model, and it adds what the model leaves
-out, each a setting of :class:`~fieldplan.tracking.settings.PlantSettings`:
+:class:`SimulatedPlatform` integrates the objects with RK4 at a fine step (1 ms by default)
+under the force ``field.force`` of the actuator commands, held constant over each control
+period ``Ts`` (the force is re-evaluated along the path: the *command*, not the force, is
+what an actuator driver holds). Any field of the :class:`~fieldplan.model.ForceField`
+protocol and any built-in body (point mass ``m_e x'' = F``, drag mass ``m x'' = F - gamma x'``,
+overdamped ``gamma x' = F`` with its velocity entries kept at zero) in 2D or 3D. The plant's
+field may differ from the planner's model (``c``, ``b``, ``c_spread`` of the monopole;
+``gain``, ``gain_spread`` of any field), and it adds what the model leaves out, each a setting
+of :class:`~fieldplan.tracking.settings.PlantSettings`:
 
 - viscous damping ``-d v`` and rolling resistance ``C_rr m g`` against the motion (the latter
   applied after each fine step as a loss of speed that stops at zero: a ball at rest stays at
-  rest until the field beats it);
+  rest until the field beats it). Both act on bodies with mass; on an overdamped body they act
+  on its zero velocity entries, that is not at all (see
+  :class:`~fieldplan.tracking.settings.Mismatch`);
 - camera noise (Gaussian, per axis) and a measurement delay of whole samples;
 - ball-ball contact: detected at every fine step when two balls overlap, counted once per
   touch, and resolved as a collision along the line of centres with the coefficient of
   restitution (momentum is conserved, the overlap removed);
+  An overdamped body has no momentum: a contact with one only removes the overlap (split
+  equally) and stops the approaching normal velocity of a massive partner;
 - workspace walls: a ball's centre stays one radius inside; the velocity into a wall is set to
-  zero (the ball stops there).
+  zero (the ball stops there);
+- static obstacles (``scenario.obstacles``): an object that reaches one is put back on its
+  surface (centre one radius away, along the gradient of ``Obstacle.distance``) and its
+  velocity into the obstacle is set to zero: it stops there like at a wall (no reflection).
+  Each touch is counted once, as an :class:`ObstacleContact`.
 
 Every random draw comes from ``numpy.random.default_rng(seed)``.
 """
@@ -24,7 +36,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -32,6 +44,9 @@ from ..model import Model, MonopoleField
 from ..notation import interleave
 from ..scenario import Scenario
 from .settings import PlantSettings
+
+#: Body kinds the simulator (and the tracker) know.
+BODY_KINDS = ("point", "drag", "overdamped")
 
 
 @runtime_checkable
@@ -74,34 +89,115 @@ class Contact:
     speed: float
 
 
+@dataclass(frozen=True)
+class ObstacleContact:
+    """An object touching a static obstacle (counted once per touch).
+
+    Attributes
+    ----------
+    time
+        s.
+    object
+        Index of the object.
+    obstacle
+        Index in ``scenario.obstacles``.
+    speed
+        Speed into the obstacle along its normal, m/s.
+    """
+
+    time: float
+    object: int
+    obstacle: int
+    speed: float
+
+
+@dataclass(frozen=True)
+class ScaledField:
+    """A field whose force on object ``j`` is ``factor[j]`` times that of ``base``: the
+    plant's field under a relative force-gain error (any field of the protocol)."""
+
+    base: Any
+    factor: np.ndarray
+
+    @property
+    def name(self) -> str:
+        return str(self.base.name)
+
+    @property
+    def dim(self) -> int:
+        return int(self.base.dim)
+
+    @property
+    def actuators(self) -> Any:
+        return self.base.actuators
+
+    @property
+    def linear_in_command(self) -> bool:
+        return bool(self.base.linear_in_command)
+
+    @property
+    def description(self) -> str:
+        return f"{self.base.description} (force scaled per object)"
+
+    def force_scale(self, j: int) -> float:
+        return float(self.factor[j]) * float(self.base.force_scale(j))
+
+    def force(self, j: int, position: np.ndarray, command: np.ndarray) -> np.ndarray:
+        return float(self.factor[j]) * np.asarray(self.base.force(j, position, command))
+
+    def force_sym(self, j: int, position: Any, command: Any) -> Any:
+        return float(self.factor[j]) * self.base.force_sym(j, position, command)
+
+    def gains(self, j: int, position: np.ndarray) -> np.ndarray:
+        return float(self.factor[j]) * np.asarray(self.base.gains(j, position))
+
+
+def field_forces(field: Any, positions: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """``(M, D)`` forces of ``field`` on every object at ``positions (M, D)``, N.
+
+    Uses the field's vectorized ``all_gains`` when it has one (the monopole), else
+    ``field.force`` object by object.
+    """
+    if hasattr(field, "all_gains"):
+        return np.einsum("mad,a->md", field.all_gains(positions), command)
+    p = np.asarray(positions, dtype=float)
+    return np.stack([np.asarray(field.force(j, p[j], command), float) for j in range(len(p))])
+
+
 class SimulatedPlatform:
-    """Balls on a simulated coil array (see the module docstring).
+    """Objects on a simulated actuator array (see the module docstring).
 
     Parameters
     ----------
     scenario
-        The scenario the plan solves: platform, field and balls.
+        The scenario the plan solves: platform, field, objects and obstacles.
     sample_time
         ``Ts``, s.
     settings
         Plant settings (mismatch, noise, delay, fine step, restitution).
     seed
-        Seed of every random draw (per-ball ``c`` spread, camera noise).
+        Seed of every random draw (per-object ``c`` / gain spread, camera noise).
     initial_state
         ``(M, 2D)`` true initial state; default: the scenario's starts at their start velocities.
+    model
+        The planner's model (default: built from the scenario); the plant starts from it.
 
     Attributes
     ----------
     state
-        ``(M, 2D)`` true state now.
+        ``(M, 2D)`` true state now (an overdamped body's velocity entries stay zero).
     time
         s since the start.
     contacts
         Every :class:`Contact` so far.
+    obstacle_contacts
+        Every :class:`ObstacleContact` so far.
     wall_hits
         Number of times a ball was stopped by a wall.
     min_clearance
         Smallest surface-to-surface distance of two balls seen at any fine step, m.
+    min_obstacle_clearance
+        Smallest surface-to-surface distance of an object and an obstacle, m.
     field
         The plant's own field (with the mismatch applied).
     """
@@ -123,36 +219,75 @@ class SimulatedPlatform:
         model = model or build_model(scenario)
         mm = self.settings.mismatch
         field = model.field
-        if not isinstance(field, MonopoleField):
-            raise TypeError("the simulated platform supports the monopole field")
         m = len(scenario.objects)
-        spread = 1.0 + mm.c_spread * self.rng.standard_normal(m) if mm.c_spread > 0 else 1.0
-        self.field = MonopoleField(
-            actuators=field.actuators,
-            c=np.asarray(field.c) * (1.0 + mm.c) * np.maximum(spread, 0.1),
-            b=np.asarray(field.b) * (1.0 + mm.b),
-        )
+        if isinstance(field, MonopoleField):
+            spread = 1.0 + mm.c_spread * self.rng.standard_normal(m) if mm.c_spread > 0 else 1.0
+            c = np.asarray(field.c) * (1.0 + mm.c) * np.maximum(spread, 0.1)
+            if mm.gain or mm.gain_spread:
+                c = c * self._gain_factors(m)
+            self.field: Any = MonopoleField(
+                actuators=field.actuators, c=c, b=np.asarray(field.b) * (1.0 + mm.b)
+            )
+        else:
+            if mm.monopole_only:
+                raise ValueError(
+                    f"mismatch c, b and c_spread are constants of the monopole field, not of "
+                    f"{field.name!r}: use gain and gain_spread"
+                )
+            self.field = (
+                ScaledField(field, self._gain_factors(m)) if (mm.gain or mm.gain_spread) else field
+            )
         self.dim = scenario.dim
         self.radii = scenario.radii()
         self.mass = np.array([o.mass for o in scenario.objects])
         self.effective_mass = model.effective_masses()
+        kinds = [getattr(b, "kind", "") for b in model.bodies]
+        for j, kind in enumerate(kinds):
+            if kind not in BODY_KINDS:
+                raise ValueError(
+                    f"object {j}: the simulated platform has no body {kind!r} "
+                    f"(known: {', '.join(BODY_KINDS)})"
+                )
+        self.kinds = tuple(kinds)
+        self._overdamped = np.array([k == "overdamped" for k in kinds])
+        self._any_overdamped = bool(self._overdamped.any())
+        gamma = np.array([float(getattr(b, "drag", 0.0)) for b in model.bodies])
+        # the drag a body's velocity meets: its own (drag bodies) plus the damping mismatch
+        self._drag = np.where(self._overdamped, 0.0, gamma + mm.damping)
+        self._gamma = np.where(self._overdamped, gamma, 1.0)
+        self._mass_div = np.where(self._overdamped, 1.0, self.effective_mass)
         self.lower, self.upper = scenario.center_bounds()
+        self.obstacles = tuple(scenario.obstacles)
         self.command_bounds = (model.actuators.lower, model.actuators.upper)
         if initial_state is None:
             initial_state = interleave(
                 scenario.starts(), np.array([o.start_velocity for o in scenario.objects])
             )
         self.state = np.array(initial_state, dtype=float)
+        if self._any_overdamped:
+            self.state[self._overdamped, 1::2] = 0.0
         self.time = 0.0
         self.substeps = max(1, math.ceil(self.sample_time / self.settings.fine_step - 1e-9))
         self.contacts: list[Contact] = []
+        self.obstacle_contacts: list[ObstacleContact] = []
         self.wall_hits = 0
         self._touching = np.zeros((m, m), dtype=bool)
+        self._on_obstacle = np.zeros((m, len(self.obstacles)), dtype=bool)
+        self._od_velocity = np.zeros((m, self.dim))
         self.min_clearance = math.inf
+        self.min_obstacle_clearance = math.inf
         self._check_contacts(count=False)
+        self._check_obstacles(count=False)
         self._frames: deque[np.ndarray] = deque(
             [self._camera()] * (self.settings.delay + 1), maxlen=self.settings.delay + 1
         )
+
+    def _gain_factors(self, m: int) -> np.ndarray:
+        mm = self.settings.mismatch
+        spread = (
+            1.0 + mm.gain_spread * self.rng.standard_normal(m) if mm.gain_spread > 0 else np.ones(m)
+        )
+        return (1.0 + mm.gain) * np.maximum(spread, 0.1)
 
     # ------------------------------------------------------------------ protocol
 
@@ -174,49 +309,91 @@ class SimulatedPlatform:
         """True positions ``(M, D)`` now."""
         return self.state[:, 0::2].copy()
 
+    def velocities(self) -> np.ndarray:
+        """True velocities ``(M, D)`` now (an overdamped body's over the last fine step)."""
+        vel = self.state[:, 1::2].copy()
+        if self._any_overdamped:
+            vel[self._overdamped] = self._od_velocity[self._overdamped]
+        return vel
+
+    def forces(self, command: np.ndarray) -> np.ndarray:
+        """``(M, D)`` forces of the plant's field at the true positions now, N."""
+        return field_forces(self.field, self.state[:, 0::2], np.asarray(command, float))
+
     def _camera(self) -> np.ndarray:
         p = self.state[:, 0::2].copy()
         if self.settings.noise > 0:
             p += self.settings.noise * self.rng.standard_normal(p.shape)
         return p
 
-    def _acceleration(self, p: np.ndarray, vel: np.ndarray, v: np.ndarray) -> np.ndarray:
-        force = np.einsum("mad,a->md", self.field.all_gains(p), v)
-        d = self.settings.mismatch.damping
-        if d:
-            force = force - d * vel
-        return force / self.effective_mass[:, None]
+    def _derivative(
+        self, p: np.ndarray, vel: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(p', vel')`` of every body under the held command ``v``."""
+        force = field_forces(self.field, p, v)
+        if np.any(self._drag):
+            force = force - self._drag[:, None] * vel
+        acc = force / self._mass_div[:, None]
+        if not self._any_overdamped:
+            return vel, acc
+        od = self._overdamped[:, None]
+        return np.where(od, force / self._gamma[:, None], vel), np.where(od, 0.0, acc)
 
     def _fine_step(self, v: np.ndarray, dt: float) -> None:
         s = self.state
-        p, vel = s[:, 0::2], s[:, 1::2]
+        p0, vel = s[:, 0::2], s[:, 1::2]
         # RK4 on (p, vel) with the command held
-        k1p, k1v = vel, self._acceleration(p, vel, v)
-        k2p = vel + 0.5 * dt * k1v
-        k2v = self._acceleration(p + 0.5 * dt * k1p, k2p, v)
-        k3p = vel + 0.5 * dt * k2v
-        k3v = self._acceleration(p + 0.5 * dt * k2p, k3p, v)
-        k4p = vel + dt * k3v
-        k4v = self._acceleration(p + dt * k3p, k4p, v)
-        p = p + dt / 6.0 * (k1p + 2 * k2p + 2 * k3p + k4p)
+        k1p, k1v = self._derivative(p0, vel, v)
+        k2p, k2v = self._derivative(p0 + 0.5 * dt * k1p, vel + 0.5 * dt * k1v, v)
+        k3p, k3v = self._derivative(p0 + 0.5 * dt * k2p, vel + 0.5 * dt * k2v, v)
+        k4p, k4v = self._derivative(p0 + dt * k3p, vel + dt * k3v, v)
+        p = p0 + dt / 6.0 * (k1p + 2 * k2p + 2 * k3p + k4p)
         vel = vel + dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
         rolling = self.settings.mismatch.rolling
         if rolling:
-            loss = rolling * self.settings.gravity * self.mass / self.effective_mass * dt
+            loss = rolling * self.settings.gravity * self.mass / self._mass_div * dt
             speed = np.linalg.norm(vel, axis=1)
             keep = np.where(speed > loss, 1.0 - loss / np.maximum(speed, 1e-300), 0.0)
             vel = vel * keep[:, None]
+        moving = vel
+        if self._any_overdamped:
+            self._od_velocity = np.where(self._overdamped[:, None], (p - p0) / dt, 0.0)
+            moving = np.where(self._overdamped[:, None], self._od_velocity, vel)
         # walls: centres one radius inside, the velocity into a wall is stopped
         below = p < self.lower
         above = p > self.upper
-        hit = (below & (vel < 0)) | (above & (vel > 0))
+        hit = (below & (moving < 0)) | (above & (moving > 0))
         if np.any(below | above):
             self.wall_hits += int(np.count_nonzero(hit))
             p = np.clip(p, self.lower, self.upper)
             vel = np.where(hit, 0.0, vel)
         s[:, 0::2], s[:, 1::2] = p, vel
         self.time += dt
+        if self.obstacles:
+            self._check_obstacles(count=True)
         self._check_contacts(count=True)
+
+    def _check_obstacles(self, count: bool) -> None:
+        if not self.obstacles:
+            return
+        s = self.state
+        for i, ob in enumerate(self.obstacles):
+            gap = np.asarray(ob.distance(s[:, 0::2]), dtype=float) - self.radii
+            self.min_obstacle_clearance = min(self.min_obstacle_clearance, float(gap.min()))
+            inside = gap < 0
+            for j in np.nonzero(inside)[0]:
+                j = int(j)
+                n = _normal(ob, s[j, 0::2])
+                s[j, 0::2] = np.clip(s[j, 0::2] - gap[j] * n, self.lower[j], self.upper[j])
+                vel = self.velocities()[j]
+                vn = float(vel @ n)
+                if vn < 0 and not self._overdamped[j]:
+                    s[j, 1::2] -= vn * n  # stopped at the surface, like at a wall
+                if count and not self._on_obstacle[j, i]:
+                    self.obstacle_contacts.append(
+                        ObstacleContact(time=self.time, object=j, obstacle=i, speed=max(-vn, 0.0))
+                    )
+            self._on_obstacle[:, i] = gap <= 1e-12
 
     def _check_contacts(self, count: bool) -> None:
         m = len(self.radii)
@@ -248,6 +425,8 @@ class SimulatedPlatform:
             n = (pk - pi) / dist
         else:  # coincident centres: separate along x
             n = np.eye(self.dim)[0]
+        if self._overdamped[k] or self._overdamped[i]:
+            return self._collide_overdamped(k, i, n, dist)
         mk, mi = self.mass[k], self.mass[i]
         rel = float((s[k, 1::2] - s[i, 1::2]) @ n)
         speed = max(-rel, 0.0)
@@ -260,3 +439,35 @@ class SimulatedPlatform:
             s[k, 0::2] = np.clip(pk + overlap * mi / (mk + mi) * n, self.lower[k], self.upper[k])
             s[i, 0::2] = np.clip(pi - overlap * mk / (mk + mi) * n, self.lower[i], self.upper[i])
         return speed
+
+    def _collide_overdamped(self, k: int, i: int, n: np.ndarray, dist: float) -> float:
+        """A contact with an overdamped body: no momentum to exchange; the overlap is split
+        equally and a massive partner's velocity towards the other is stopped."""
+        s = self.state
+        vel = self.velocities()
+        rel = float((vel[k] - vel[i]) @ n)
+        for obj, sign in ((k, 1.0), (i, -1.0)):
+            if not self._overdamped[obj]:
+                vn = float(s[obj, 1::2] @ n) * sign
+                if vn < 0:
+                    s[obj, 1::2] -= sign * vn * n
+        overlap = self.radii[k] + self.radii[i] - dist
+        if overlap > 0:
+            s[k, 0::2] = np.clip(s[k, 0::2] + 0.5 * overlap * n, self.lower[k], self.upper[k])
+            s[i, 0::2] = np.clip(s[i, 0::2] - 0.5 * overlap * n, self.lower[i], self.upper[i])
+        return max(-rel, 0.0)
+
+
+def _normal(obstacle: Any, point: np.ndarray, eps: float = 1e-7) -> np.ndarray:
+    """Outward unit normal of an obstacle at ``point``: the central-difference gradient of
+    its ``distance`` (works for any obstacle with a distance function)."""
+    d = len(point)
+    grad = np.empty(d)
+    for a in range(d):
+        e = np.zeros(d)
+        e[a] = eps
+        grad[a] = (float(obstacle.distance(point + e)) - float(obstacle.distance(point - e))) / (
+            2 * eps
+        )
+    norm = float(np.linalg.norm(grad))
+    return grad / norm if norm > 0 else np.eye(d)[0]

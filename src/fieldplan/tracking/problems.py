@@ -17,11 +17,17 @@ from typing import Any
 
 import numpy as np
 
-from ..model import build_model
+from ..model import build_model, discrete_step
 from ..notation import interleave
 from ..plan import Plan, SolverStats, Status
 from ..scenario import Scenario, scenario_from_dict
-from .allocation import AllocationProblem, BvlsAllocator
+from .allocation import (
+    AllocationProblem,
+    BvlsAllocator,
+    DaqpAllocator,
+    ForceLinearization,
+    allocate_nonlinear,
+)
 
 #: Moves ``(start, goal)`` of the standard problems, m, on the Magman preset (8 x 8 coils,
 #: pitch 25 mm, workspace -12.5 .. 187.5 mm).
@@ -95,26 +101,68 @@ def synthetic_plan(scenario: Scenario, gains: tuple[float, float] = (400.0, 40.0
     ref_v = ds[:, None, None] * line[None]
     ref_a = dds[:, None, None] * line[None]
     me = model.effective_masses()[:, None]
+    kinds = [b.kind for b in model.bodies]
+    overdamped = np.array([k == "overdamped" for k in kinds])
     problem = AllocationProblem.for_model(model)
     allocator = BvlsAllocator(problem)
+    field = model.field
+    linear = bool(getattr(field, "linear_in_command", True))
+    lin = None if linear else ForceLinearization(field, len(model.bodies))
+    # many Gauss-Newton solves per knot: DAQP (retries, then BVLS) rather than BVLS alone,
+    # whose iteration limit the linearized problems sometimes reach
+    nonlinear_allocator = DaqpAllocator(problem)
+    lo, hi = model.actuators.lower, model.actuators.upper
+    probe = np.full(model.actuators.count, lo + 0.75 * (hi - lo))
     m, dim = start.shape
     p = np.empty((n, m, dim))
     v = np.empty((n, m, dim))
-    p[0], v[0] = start, ref_v[0]
+    p[0], v[0] = start, np.where(overdamped[:, None], 0.0, ref_v[0])
     forces = np.empty((n - 1, m, dim))
     commands = np.empty((n - 1, model.actuators.count))
     kp, kd = gains
+    previous = np.clip(np.zeros(model.actuators.count), lo, hi)
     for k in range(n - 1):
         # aim at the mean acceleration of the line over the step, plus a small correction
         a_des = 0.5 * (ref_a[k] + ref_a[k + 1])
         a_des = a_des + kp * (ref_p[k] - p[k]) + kd * (ref_v[k] - v[k])
-        g = model.field.all_gains(p[k])  # type: ignore[attr-defined]
-        cmd = allocator.solve(g, me * a_des)
-        f = np.einsum("mad,a->md", g, cmd)
-        a = f / me
+        want = np.empty((m, dim))
+        for j, body in enumerate(model.bodies):
+            if body.kind == "overdamped":  # reach the next point of the line in one step
+                want[j] = body.drag * (ref_p[k + 1, j] - p[k, j]) / h
+            elif body.kind == "drag":  # the mass times the acceleration, plus the drag
+                want[j] = me[j] * a_des[j] + body.drag * (v[k, j] + 0.5 * h * a_des[j])
+            else:
+                want[j] = me[j] * a_des[j]
+        if lin is None:
+            if hasattr(field, "all_gains"):
+                g = field.all_gains(p[k])
+            else:
+                g = np.stack([field.gains(j, p[k, j]) for j in range(m)])
+            cmd = allocator.solve(g, want)
+            f = np.einsum("mad,a->md", g, cmd)
+        else:
+            cmd = allocate_nonlinear(
+                nonlinear_allocator,
+                lin,
+                p[k],
+                want,
+                previous,
+                gauss_newton=4,
+                alternatives=(probe,),
+                exhaustive=True,
+            ).commands
+            f = np.stack([np.asarray(field.force(j, p[k, j], cmd), float) for j in range(m)])
+        previous = cmd
         commands[k], forces[k] = cmd, f
-        p[k + 1] = p[k] + h * v[k] + 0.5 * h * h * a
-        v[k + 1] = v[k] + h * a
+        for j, body in enumerate(model.bodies):
+            if body.kind == "point":
+                a = f[j] / me[j]
+                p[k + 1, j] = p[k, j] + h * v[k, j] + 0.5 * h * h * a
+                v[k + 1, j] = v[k, j] + h * a
+            else:
+                x = interleave(p[k, j], v[k, j])
+                nxt = discrete_step(lambda st, b=body, fj=f[j]: b.derivative(st, fj), x, h)
+                p[k + 1, j], v[k + 1, j] = nxt[0::2], nxt[1::2]
     return Plan(
         status=Status.SOLVED,
         cost=float(np.sum(commands * commands)),

@@ -5,13 +5,16 @@ Array shapes follow :mod:`fieldplan.notation` (``N`` samples, ``M`` balls, ``A``
     times (N,)  reference (N, M, 2D)  actual (N, M, 2D)  measured (N, M, D)  commands (N-1, A)
 
 Metrics (paper IV): per ball, ``NRMSE = sqrt(mean_n |p[n] - p*[n]|^2) / L`` with the Euclidean
-position error over the whole run and ``L`` the larger side of the workspace
+position error over the whole run (any ``D``) and ``L`` the larger side of the workspace
 (``Scenario.platform.size``); also the largest and the final position error, the smallest
-ball-ball clearance during execution, the contacts and the saturated allocation steps.
+ball-ball clearance during execution, the contacts (ball-ball and with static obstacles)
+and the saturated allocation steps. An overdamped body's velocity entries are zero in
+``reference`` and ``actual`` alike (it has no velocity state).
 
 Run file (JSON), ``format = "fieldplan.run/1"``: ``times``, ``reference``, ``actual`` (the
 simulated plant's true state), ``measured``, ``commands`` (same actuator order as the plan),
 ``nrmse`` (M), ``workspace_size`` (m), ``contacts`` (count) and ``contact_events``,
+``obstacle_contact_events`` (only when there were any),
 ``settings`` (every plant, controller and allocation setting and the seed), ``metrics``, the
 plan's ``actuators``, ``radii`` and ``scenario`` (so a run can be drawn on its own), and, for
 several runs, ``ensemble`` (per-run NRMSE and the error envelope).
@@ -31,7 +34,7 @@ import numpy as np
 from ..errors import InputError
 from ..plan import Plan, atomic_write_text
 from ..scenario import Scenario
-from .platform import Contact
+from .platform import Contact, ObstacleContact
 
 FORMAT = "fieldplan.run/1"
 
@@ -173,6 +176,10 @@ class Run:
         step on the simulator), m; negative is the overlap found at a contact.
     wall_hits
         Times a ball was stopped by a wall.
+    obstacle_contacts
+        Objects touching a static obstacle during the run.
+    min_obstacle_clearance
+        Smallest surface-to-surface distance of an object and an obstacle, m (NaN: none).
     allocation_retries, allocation_fallbacks
         Allocation steps the solver had to retry, and steps solved by the BVLS fallback.
     settings
@@ -203,6 +210,8 @@ class Run:
     settings: Mapping[str, Any] = field(default_factory=dict)
     scenario: Mapping[str, Any] = field(default_factory=dict)
     ensemble: Ensemble | None = None
+    obstacle_contacts: tuple[ObstacleContact, ...] = ()
+    min_obstacle_clearance: float = math.nan
 
     def __post_init__(self) -> None:
         _freeze(
@@ -234,6 +243,8 @@ class Run:
         min_clearance: float,
         wall_hits: int,
         settings: Mapping[str, Any],
+        obstacle_contacts: tuple[ObstacleContact, ...] = (),
+        min_obstacle_clearance: float = math.nan,
     ) -> Run:
         """Assemble a run from the tracker's record."""
         return cls(
@@ -256,6 +267,8 @@ class Run:
             allocation_fallbacks=int(record.get("allocation_fallbacks", 0)),
             settings=settings,
             scenario=dict(plan.scenario),
+            obstacle_contacts=obstacle_contacts,
+            min_obstacle_clearance=min_obstacle_clearance,
         )
 
     # ------------------------------------------------------------------ metrics
@@ -315,6 +328,8 @@ class Run:
             "allocation_median_ms": _num(self.allocation_median_ms),
             "allocation_retries": self.allocation_retries,
             "allocation_fallbacks": self.allocation_fallbacks,
+            "obstacle_contacts": len(self.obstacle_contacts),
+            "min_obstacle_clearance": _num(self.min_obstacle_clearance),
         }
 
     def with_ensemble(self, ensemble: Ensemble) -> Run:
@@ -354,6 +369,13 @@ class Run:
             "allocation_fallbacks": self.allocation_fallbacks,
             "scenario": dict(self.scenario),
         }
+        if self.obstacle_contacts:
+            doc["obstacle_contact_events"] = [
+                {"time": c.time, "object": c.object, "obstacle": c.obstacle, "speed": c.speed}
+                for c in self.obstacle_contacts
+            ]
+        if math.isfinite(self.min_obstacle_clearance):
+            doc["min_obstacle_clearance"] = self.min_obstacle_clearance
         if self.ensemble is not None:
             doc["ensemble"] = self.ensemble.to_dict()
         return doc
@@ -418,6 +440,16 @@ def run_from_dict(doc: Any, source: str = "<run>") -> Run:
             settings=doc.get("settings", {}),
             scenario=doc.get("scenario", {}),
             ensemble=Ensemble.from_dict(doc["ensemble"]) if doc.get("ensemble") else None,
+            obstacle_contacts=tuple(
+                ObstacleContact(
+                    time=float(c["time"]),
+                    object=int(c["object"]),
+                    obstacle=int(c["obstacle"]),
+                    speed=float(c["speed"]),
+                )
+                for c in doc.get("obstacle_contact_events", [])
+            ),
+            min_obstacle_clearance=_none_nan(doc.get("min_obstacle_clearance")),
         )
     except KeyError as exc:
         raise InputError(source, str(exc.args[0]), "missing key") from None

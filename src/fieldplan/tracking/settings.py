@@ -49,6 +49,8 @@ MISMATCH_HELP = {
     "c_spread": "per-ball relative standard deviation of c, drawn per run from the seed",
     "damping": "viscous damping coefficient, N s/m",
     "rolling": "rolling resistance coefficient C_rr (force C_rr m g against the motion)",
+    "gain": "relative error of the plant's force, any field (0.1 = every force 10 % stronger)",
+    "gain_spread": "per-object relative standard deviation of the force, drawn per run",
 }
 
 
@@ -69,6 +71,18 @@ class Mismatch:
     rolling
         Rolling resistance coefficient ``C_rr``: force ``C_rr m g`` against the motion
         (``m`` the real mass; the normal component of the magnetic force is neglected).
+    gain
+        Relative error of the plant's force, for any field: plant force ``= (1 + gain)``
+        times the model's (for the monopole it multiplies ``c``).
+    gain_spread
+        Standard deviation of a further per-object relative force error, drawn per run.
+
+    ``c``, ``b`` and ``c_spread`` are the monopole's constants and are refused for any
+    other field. ``damping`` and ``rolling`` act on bodies with mass (point and drag
+    bodies; for a drag body ``damping`` adds to its drag). An overdamped body has no
+    velocity state: the damping force ``-d v`` and the rolling loss act on its velocity
+    entries, which stay zero, so they do nothing; its drag error is a force-gain error
+    (``x' = (1 + gain) F / gamma``), which ``gain`` expresses.
     """
 
     c: float = 0.0
@@ -76,6 +90,8 @@ class Mismatch:
     c_spread: float = 0.0
     damping: float = 0.0
     rolling: float = 0.0
+    gain: float = 0.0
+    gain_spread: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -83,9 +99,9 @@ class Mismatch:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"mismatch {f.name} must be a finite number, got {v!r}")
             object.__setattr__(self, f.name, float(v))
-        if self.c <= -1 or self.b <= -1:
-            raise ValueError("mismatch c and b must be above -1 (a relative error)")
-        for name in ("c_spread", "damping", "rolling"):
+        if self.c <= -1 or self.b <= -1 or self.gain <= -1:
+            raise ValueError("mismatch c, b and gain must be above -1 (a relative error)")
+        for name in ("c_spread", "damping", "rolling", "gain_spread"):
             if getattr(self, name) < 0:
                 raise ValueError(f"mismatch {name} must not be negative")
 
@@ -117,8 +133,17 @@ class Mismatch:
         return replace(base or cls(), **values)
 
     def describe(self) -> str:
-        """``c=0.1,b=0.05,...``, the form :meth:`parse` reads."""
-        return ",".join(f"{k}={v:g}" for k, v in asdict(self).items())
+        """``c=0.1,b=0.05,...``, the form :meth:`parse` reads (zero ``gain`` terms left out)."""
+        return ",".join(
+            f"{k}={v:g}"
+            for k, v in asdict(self).items()
+            if not (k in ("gain", "gain_spread") and v == 0)
+        )
+
+    @property
+    def monopole_only(self) -> bool:
+        """True when a monopole constant (``c``, ``b``, ``c_spread``) is off the model."""
+        return bool(self.c or self.b or self.c_spread)
 
 
 @dataclass(frozen=True)
@@ -243,19 +268,34 @@ class AllocationSettings:
     saturation_rtol, saturation_atol
         A step is *saturated* when for some ball the achieved force misses the desired one by
         more than ``saturation_rtol |u_des| + saturation_atol`` (N): defaults 2 % and 0.1 mN
-        (0.1 mN is ~0.2 % of one coil's peak force on a 10 mm ball).
+        (0.1 mN is ~0.2 % of one coil's peak force on a 10 mm ball). The absolute term is
+        capped at 0.25 % of ``force_scale`` so that it keeps its meaning for fields much
+        weaker than Magman's (it is 1e-4 N on every Magman ball of 10 mm and more).
+    linearize_at
+        Fields not linear in the command: the force is linearized in the command around
+        ``"plan"`` (default: the planned command of the step) or ``"previous"`` (the command
+        applied at the previous step). Linear fields ignore it (their QP is exact).
+    gauss_newton
+        Further Gauss-Newton steps (re-linearize at the new command, solve again) for
+        fields not linear in the command; 0 solves the first linearization only.
     """
 
     solver: str = "daqp"
     regularization: float = 1e-6
     saturation_rtol: float = 0.02
     saturation_atol: float = 1e-4
+    linearize_at: str = "plan"
+    gauss_newton: int = 1
 
     def __post_init__(self) -> None:
         if not self.regularization > 0:
             raise ValueError(f"regularization must be positive, got {self.regularization!r}")
         if self.saturation_rtol < 0 or self.saturation_atol < 0:
             raise ValueError("saturation tolerances must not be negative")
+        _choice("linearize_at", self.linearize_at, ("plan", "previous"))
+        g = self.gauss_newton
+        if isinstance(g, bool) or not isinstance(g, int) or not 0 <= g <= 10:
+            raise ValueError(f"gauss_newton must be a whole number in 0..10, got {g!r}")
 
 
 @dataclass(frozen=True)
@@ -295,6 +335,9 @@ class TrackSettings:
 IDEAL = PlantSettings()
 #: Defaults of ``fieldplan track`` (see the module docstring for the reasons).
 CLI_MISMATCH = Mismatch(c=0.05, b=0.02, c_spread=0.05, damping=0.01, rolling=0.002)
+#: The same for a field other than the monopole: the monopole's net ~5 % weaker peak force
+#: and 5 % per-object spread, as a relative force-gain error.
+CLI_MISMATCH_GENERIC = Mismatch(gain=-0.05, gain_spread=0.05, damping=0.01, rolling=0.002)
 CLI_NOISE = 0.0002
 CLI_DELAY = 1
 

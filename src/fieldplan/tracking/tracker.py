@@ -4,13 +4,18 @@ At every control step ``n = 0 .. N-2``::
 
     p      = platform.measure()                          camera positions (M, D)
     x_hat  = [p, H(z) p]                                 eqs. (27)-(28)
-    u      = u*[n] - m_e K (x_hat - x*[n])               eq. (29), per ball
+    u      = u*[n] - K (x_hat - x*[n])                   eq. (29), per object
     v      = argmin ||G(p_eval)^T v - u||^2 + lambda ||v||^2,  lower <= v <= upper
     platform.apply(v)                                    v held for Ts
 
-``p_eval`` is where the gains are evaluated (``ControllerSettings.gain_position``). The
-tracker only talks to the :class:`~fieldplan.tracking.platform.Platform` protocol; the true
-state is read only from a :class:`~fieldplan.tracking.platform.SimulatedPlatform`.
+``p_eval`` is where the gains are evaluated (``ControllerSettings.gain_position``). ``K`` is
+the LQR of each object's body (:func:`~fieldplan.tracking.lqr.body_gain`: point mass, drag
+mass, or overdamped with a position-only state, whose velocity columns are zero). For a
+field not linear in the command, ``G(p_eval)^T`` is the command Jacobian at the planned (or
+previous) command and the QP is the linearized one
+(:func:`~fieldplan.tracking.allocation.allocate_nonlinear`). The tracker only talks to the
+:class:`~fieldplan.tracking.platform.Platform` protocol; the true state is read only from a
+:class:`~fieldplan.tracking.platform.SimulatedPlatform`.
 """
 
 from __future__ import annotations
@@ -25,10 +30,16 @@ import numpy as np
 from ..model import Model, build_model
 from ..plan import Plan
 from ..scenario import Scenario, scenario_from_dict
-from .allocation import AllocationProblem, allocate, make_allocator
+from .allocation import (
+    AllocationProblem,
+    ForceLinearization,
+    allocate,
+    allocate_nonlinear,
+    make_allocator,
+)
 from .estimator import VelocityFilter
-from .lqr import tracking_gain
-from .platform import Platform, SimulatedPlatform
+from .lqr import body_gain, body_model
+from .platform import Platform, SimulatedPlatform, field_forces
 from .run import Run
 from .settings import TrackSettings
 
@@ -67,29 +78,56 @@ class Tracker:
             )
         self.sample_time = plan.sample_time
         c = self.settings.controller
-        masses = self.model.effective_masses()
-        dim = self.model.dim
         self.gains = np.stack(
-            [
-                tracking_gain(self.sample_time, dim, c.q, c.r, c.lqr_input, float(me))
-                for me in masses
-            ]
+            [body_gain(b, self.sample_time, c.q, c.r, c.lqr_input) for b in self.model.bodies]
         )
         if c.mode != "feedback":
             self.gains = np.zeros_like(self.gains)
         a = self.settings.allocation
         self.problem = AllocationProblem.for_model(self.model, a.regularization)
+        field = self.model.field
+        self.linear = bool(getattr(field, "linear_in_command", True))
+        self.linearization = (
+            None if self.linear else ForceLinearization(field, len(self.model.bodies))
+        )
+        lo, hi = self.model.actuators.lower, self.model.actuators.upper
+        #: last-resort linearization point: three quarters up the command range
+        self._probe = np.full(self.model.actuators.count, lo + 0.75 * (hi - lo))
+        self._point = np.array([getattr(b, "kind", "") == "point" for b in self.model.bodies])
+        self._steps = [
+            None if p else body_model(b, self.sample_time)
+            for p, b in zip(self._point, self.model.bodies, strict=True)
+        ]
+
+    def field_gains(self, positions: np.ndarray) -> np.ndarray:
+        """``(M, A, D)`` gains ``G_j`` of a linear field at ``positions (M, D)``."""
+        field = self.model.field
+        if hasattr(field, "all_gains"):
+            return field.all_gains(positions)
+        return np.stack([field.gains(j, p) for j, p in enumerate(positions)])
 
     def _predict(self, x_hat: np.ndarray, achieved: np.ndarray, k: int, d: int) -> np.ndarray:
-        """Move the estimate of the camera's time ``k - d`` forward to ``k`` with the double
-        integrator under the forces the controller itself commanded in between."""
+        """Move the estimate of the camera's time ``k - d`` forward to ``k`` with each body's
+        discrete model (the double integrator of a point mass) under the forces the
+        controller itself commanded in between."""
         ts = self.sample_time
         me = self.model.effective_masses()[:, None]
         x = x_hat.copy()
+        point = self._point
         for i in range(k - d, k):
-            a = achieved[i] / me if i >= 0 else 0.0
-            x[:, 0::2] += ts * x[:, 1::2] + 0.5 * ts * ts * a
-            x[:, 1::2] += ts * a
+            if np.all(point):
+                a = achieved[i] / me if i >= 0 else 0.0
+                x[:, 0::2] += ts * x[:, 1::2] + 0.5 * ts * ts * a
+                x[:, 1::2] += ts * a
+                continue
+            f = achieved[i] if i >= 0 else np.zeros(x[:, 0::2].shape)
+            for j, step in enumerate(self._steps):
+                if step is None:
+                    a = f[j] / me[j]
+                    x[j, 0::2] += ts * x[j, 1::2] + 0.5 * ts * ts * a
+                    x[j, 1::2] += ts * a
+                else:
+                    x[j] = step[0] @ x[j] + step[1] @ f[j]
         return x
 
     def execute(self, platform: Platform) -> dict[str, Any]:
@@ -113,12 +151,14 @@ class Tracker:
         seconds = np.zeros(n - 1)
 
         first = platform.measure()
-        est = VelocityFilter(ctrl.filter_time, self.sample_time, first, velocities=ref[0][:, 1::2])
+        # only bodies with a velocity state use the velocity estimate; with overdamped bodies
+        # alone the filter's output is never used, and any sample time will do
+        massive = any(getattr(b, "kind", "") != "overdamped" for b in self.model.bodies)
+        t_filter = ctrl.filter_time if massive else self.sample_time
+        est = VelocityFilter(t_filter, self.sample_time, first, velocities=ref[0][:, 1::2])
         d = ctrl.delay_compensation
         ref_pos = ref[..., 0::2]
-        ref_est = VelocityFilter(
-            ctrl.filter_time, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2]
-        )
+        ref_est = VelocityFilter(t_filter, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2])
         p = first
         for k in range(n - 1):
             if k > 0:
@@ -131,7 +171,7 @@ class Tracker:
                 v = np.asarray(plan.commands[k], dtype=float)
                 commands[k] = v
                 desired[k] = plan.forces[k]
-                achieved[k] = np.einsum("mad,a->md", field.all_gains(p), v)  # type: ignore[attr-defined]
+                achieved[k] = field_forces(field, p, v)
                 platform.apply(v)
                 continue
             if d:
@@ -147,13 +187,31 @@ class Tracker:
                 p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
             else:
                 p_eval = p_hat
-            res = allocate(
-                allocator,
-                field.all_gains(p_eval),  # type: ignore[attr-defined]
-                u,
-                alloc.saturation_rtol,
-                alloc.saturation_atol,
-            )
+            if self.linearization is None:
+                res = allocate(
+                    allocator,
+                    self.field_gains(p_eval),
+                    u,
+                    alloc.saturation_rtol,
+                    alloc.saturation_atol,
+                )
+            else:
+                planned = np.asarray(plan.commands[k], dtype=float)
+                previous = commands[k - 1] if k > 0 else planned
+                first, second = (
+                    (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
+                )
+                res = allocate_nonlinear(
+                    allocator,
+                    self.linearization,
+                    p_eval,
+                    u,
+                    first,
+                    alloc.gauss_newton,
+                    alloc.saturation_rtol,
+                    alloc.saturation_atol,
+                    alternatives=(second, self._probe),
+                )
             commands[k] = res.commands
             desired[k] = u
             achieved[k] = res.achieved
@@ -220,6 +278,8 @@ def track(
         min_clearance=platform.min_clearance,
         wall_hits=platform.wall_hits,
         settings=_settings_dict(settings, seed),
+        obstacle_contacts=tuple(platform.obstacle_contacts),
+        min_obstacle_clearance=platform.min_obstacle_clearance,
     )
 
 
