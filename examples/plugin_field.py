@@ -32,9 +32,12 @@ class SpringField:
         for key in p:
             if key not in ("stiffness", "reach", "path"):
                 raise ValueError(f"field.{key}: unknown key (allowed: reach, stiffness)")
-        k, w = float(p.get("stiffness", 1.0)), float(p.get("reach", scenario.platform.pitch))
-        if not (k > 0 and w > 0):
-            raise ValueError("field.stiffness and field.reach must be positive")
+        try:
+            k, w = float(p.get("stiffness", 1.0)), float(p.get("reach", scenario.platform.pitch))
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError("field.stiffness and field.reach must be numbers") from None
+        if not (0 < k < 1e100 and 0 < w < 1e100):
+            raise ValueError("field.stiffness and field.reach must be positive and finite")
         return cls(actuators, k, w)
 
     @property

@@ -205,12 +205,12 @@ def test_local_coil_derivatives() -> None:
 def test_local_coils_end_on_the_exact_model() -> None:
     """With coil locality the last round uses every coil: the plan passes the checker and
     the dropped coils' force was measured."""
-    s = scenario(*SWAP2, grid=6)
+    s = scenario(*SWAP2, grid=6)  # 36 coils > LOCAL_FACTOR * 8
     model = build_model(s)
-    plan = plan_fast(build_fast(s, model, settings=FastSettings(coils=9)), make_guess(s, model))
+    plan = plan_fast(build_fast(s, model, settings=FastSettings(coils=8)), make_guess(s, model))
     assert_verified(s, plan)
     ex = plan.solver.extra
-    assert ex["coils"][0] == 9 and ex["coils"][-1] == model.actuators.count
+    assert ex["coils"][0] == 8 and ex["coils"][-1] == model.actuators.count
     assert "local_force_error" in ex
 
 

@@ -91,23 +91,36 @@ _NUMBERS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.sampled_from([0, 0.0, -0.0, -1, -1.0, 1e-300, 1e308, -1e308, 2**63 - 1, 10**30]),
 )
+#: Field models that name a module: only these (random text never holds a ':'), so that the
+#: tests never import an arbitrary module (the reader imports a plugin field's module).
+_PLUGINS = ["no_such_module_fp:Field", "fieldplan.model.fields:NoSuchField", "math:pi",
+            "fieldplan.scenario:Scenario", "fieldplan.model.dep:DielectrophoresisField", ":",
+            "a:", ":b", "fieldplan..x:Y"]
+_TEXT = st.text(max_size=12).filter(lambda t: ":" not in t)
+_WORDS = st.sampled_from(
+    ["free", "magman", "monopole", "dielectrophoresis", "rk4", "euler", "force", "command",
+     "rrt", "linear", "fast", "baseline", "rolling", "point", "drag", "overdamped", "disc",
+     "sphere", "box", ".", "..", "/"] + _PLUGINS
+)
 _SCALARS = st.one_of(
     st.booleans(),
     _NUMBERS,
-    st.text(max_size=12),
-    st.sampled_from(["free", "magman", "monopole", "rk4", "euler", "force", "command", "rrt",
-                     "linear", "fast", "baseline"]),
+    _TEXT,
+    _WORDS,
     st.datetimes(min_value=dt.datetime(1, 1, 1), max_value=dt.datetime(9999, 12, 31)),
     st.dates(),
     st.times(),
 )
 _KEYS = st.one_of(
-    st.sampled_from(["name", "platform", "field", "objects", "plan", "preset", "grid", "pitch",
-                     "origin", "workspace", "command_bounds", "model", "c", "b", "radius",
-                     "mass", "start", "goal", "start_velocity", "goal_velocity",
-                     "goal_tolerance", "rolling", "horizon", "sample_time", "knots",
-                     "max_horizon", "time_weight", "integrator", "hold", "safety_margin",
-                     "init", "seed", "method", "max_iter", "time_limit", "tolerance"]),
+    st.sampled_from(["name", "platform", "field", "objects", "plan", "obstacles", "preset",
+                     "grid", "pitch", "origin", "workspace", "command_bounds", "actuators",
+                     "model", "c", "b", "path", "voltage", "electrode_size", "height",
+                     "permittivity", "clausius_mossotti", "gamma", "radius", "mass", "start",
+                     "goal", "start_velocity", "goal_velocity", "goal_tolerance", "rolling",
+                     "body", "drag", "shape", "center", "lower", "upper", "horizon",
+                     "sample_time", "knots", "max_horizon", "time_weight", "integrator",
+                     "hold", "safety_margin", "init", "seed", "method", "max_iter",
+                     "time_limit", "tolerance"]),
     st.text(max_size=8),
 )
 toml_values = st.recursive(
@@ -121,25 +134,29 @@ toml_values = st.recursive(
 arbitrary_docs = st.dictionaries(_KEYS, toml_values, max_size=6)
 
 _VEC = st.lists(_NUMBERS, min_size=0, max_size=4)
-_GOOD_VEC = st.lists(st.floats(0.0, 0.175), min_size=2, max_size=2)
+_GOOD_VEC = st.lists(st.floats(0.0, 0.175), min_size=2, max_size=3)
 
 
 def _table(fields: dict[str, Any]) -> st.SearchStrategy[dict[str, Any]]:
-    """Tables with some of ``fields`` (each drawn from its strategy) and maybe a stray key."""
+    """Tables with some of ``fields``, each drawn from its strategy."""
     return st.fixed_dictionaries({}, optional=fields)
 
 
 _PLATFORM = _table({
-    "preset": st.one_of(st.just("magman"), st.text(max_size=6), _NUMBERS),
+    "preset": st.one_of(st.just("magman"), _TEXT, _NUMBERS),
     "grid": st.one_of(st.lists(st.integers(-2, 12), min_size=0, max_size=3), toml_values),
+    "actuators": st.one_of(st.lists(st.one_of(_GOOD_VEC, _VEC), max_size=4), toml_values),
     "pitch": _NUMBERS,
     "origin": _VEC,
-    "workspace": st.one_of(st.lists(_VEC, max_size=3), toml_values),
-    "command_bounds": _VEC,
+    "workspace": st.one_of(st.lists(st.one_of(_GOOD_VEC, _VEC), max_size=3), toml_values),
+    "command_bounds": st.one_of(st.just([-1.0, 1.0]), _VEC),
 })
 _FIELD = _table({
-    "model": st.one_of(st.just("monopole"), st.text(max_size=6), _NUMBERS),
-    "c": _NUMBERS, "b": _NUMBERS,
+    "model": st.one_of(st.sampled_from(["monopole", "dielectrophoresis", *_PLUGINS]), _TEXT,
+                       _NUMBERS),
+    "c": _NUMBERS, "b": _NUMBERS, "path": st.one_of(_TEXT, _NUMBERS),
+    "voltage": _NUMBERS, "electrode_size": _NUMBERS, "height": _NUMBERS,
+    "permittivity": _NUMBERS, "clausius_mossotti": _NUMBERS, "stiffness": _NUMBERS,
 })
 _OBJECT = _table({
     "radius": st.one_of(st.just(0.005), _NUMBERS),
@@ -149,9 +166,18 @@ _OBJECT = _table({
     "start_velocity": _VEC, "goal_velocity": _VEC,
     "goal_tolerance": _NUMBERS, "c": _NUMBERS, "b": _NUMBERS,
     "rolling": st.one_of(st.booleans(), _NUMBERS), "name": toml_values,
+    "body": st.one_of(st.sampled_from(["rolling", "point", "drag", "overdamped"]), _TEXT),
+    "drag": _NUMBERS,
+    "field": st.one_of(st.dictionaries(st.sampled_from(["gamma", "clausius_mossotti", "x"]),
+                                       _NUMBERS, max_size=2), toml_values),
+})
+_OBSTACLE = _table({
+    "shape": st.one_of(st.sampled_from(["disc", "sphere", "box"]), _TEXT),
+    "center": st.one_of(_GOOD_VEC, _VEC), "radius": _NUMBERS,
+    "lower": st.one_of(_GOOD_VEC, _VEC), "upper": st.one_of(_GOOD_VEC, _VEC),
 })
 _PLAN = _table({
-    "horizon": st.one_of(st.just(1.0), st.just("free"), _NUMBERS, st.text(max_size=5)),
+    "horizon": st.one_of(st.just(1.0), st.just("free"), _NUMBERS, _TEXT),
     "sample_time": st.one_of(st.just(0.01), _NUMBERS),
     "knots": st.one_of(st.integers(-3, 300), _NUMBERS),
     "max_horizon": _NUMBERS, "time_weight": _NUMBERS,
@@ -165,16 +191,32 @@ _PLAN = _table({
     "time_limit": _NUMBERS, "tolerance": _NUMBERS,
 })
 schema_docs = _table({
-    "name": st.one_of(st.text(max_size=8), _NUMBERS),
+    "name": st.one_of(_TEXT, _NUMBERS),
     "platform": st.one_of(_PLATFORM, toml_values),
     "field": st.one_of(_FIELD, toml_values),
     "objects": st.one_of(st.lists(_OBJECT, min_size=0, max_size=3), toml_values),
+    "obstacles": st.one_of(st.lists(_OBSTACLE, max_size=2), toml_values),
     "plan": st.one_of(_PLAN, toml_values),
 })
 
 
+def _loads_as_a_dict(doc: dict[str, Any]) -> bool:
+    try:
+        scenario_from_dict(doc, source=SOURCE)
+    except InputError:  # e.g. a plugin field whose module sits beside its file only
+        return False
+    return True
+
+
 def _base_docs() -> list[dict[str, Any]]:
-    docs = [tomllib.loads(p.read_text()) for p in EXAMPLES]
+    """The examples that load from their content alone, and generated scenarios."""
+    docs = []
+    for p in EXAMPLES:
+        d = tomllib.loads(p.read_text())
+        if ":" in str(d.get("field", {}).get("model", "")):  # a plugin beside the example
+            d["field"]["path"] = str(p.parent)
+        docs.append(d)
+    docs = [d for d in docs if _loads_as_a_dict(d)]
     docs += [
         generate_scenario(GenerateSettings(objects=3, grid=(5, 6), kind=kind, seed=1,
                                            radius_range=(0.004, 0.007)))
@@ -276,6 +318,7 @@ def test_a_document_that_is_not_a_table_fails_in_one_line(doc):
 
 
 def test_the_unmutated_base_documents_load():
+    assert len(BASE_DOCS) >= 8
     for doc in BASE_DOCS:
         assert check_contract(lambda doc=doc: scenario_from_dict(doc, source=SOURCE), SOURCE)
 

@@ -70,6 +70,7 @@ class FastSettings:
         Coil locality: first solve with each ball seeing only its ``coils`` nearest coils
         at each stage (chosen on the current iterate), then polish with every coil,
         warm-started, so that the plan solves the exact model. 0: every coil throughout.
+        Only used on grids of more than ``fast_solve.LOCAL_FACTOR * coils`` coils.
     """
 
     screen_pairs: bool = True

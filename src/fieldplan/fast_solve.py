@@ -153,6 +153,9 @@ def _violation(
     return worst
 
 
+#: Coil locality is used only when there are more than this many times ``coils`` coils.
+LOCAL_FACTOR = 4
+
 #: IPOPT options of the warm-started rounds (after added pairs, or the exact-field polish).
 WARM_OPTIONS: dict[str, Any] = {
     "ipopt.warm_start_init_point": "yes",
@@ -263,8 +266,11 @@ def solve_fast(
         pairs = list(all_pairs)
     model = tr.model
     n_coils = settings.coils
+    # measured: on 8 x 8 coils (A = 64) locality with 16 coils saves about as much per
+    # iteration as the extra iterations and the polish cost; it pays on larger grids
     local = (
-        0 < n_coils < model.actuators.count and problem.local_coils_supported(scenario, model)
+        0 < LOCAL_FACTOR * n_coils < model.actuators.count
+        and problem.local_coils_supported(scenario, model)
     )
     lam_x: np.ndarray | None = None
     lam_g: dict[Any, float] = {}

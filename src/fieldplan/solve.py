@@ -165,9 +165,18 @@ def make_guess(
     horizon = p.horizon if p.horizon is not None else 0.5 * float(p.max_horizon or 1.0)
     states = states_from_positions(positions, horizon)
     m, d, a = scenario.n_objects, scenario.dim, model.actuators.count
+    commands = np.zeros((n - 1, a))
+    if not model.field.linear_in_command:
+        # Algorithm 1 starts the commands at zero; a field that is quadratic in the commands
+        # has a zero force *and* a zero derivative there, so the solver could never leave.
+        # Small seeded commands break that symmetry.
+        vmax = max(abs(model.actuators.lower), abs(model.actuators.upper))
+        rng = np.random.default_rng(seed)
+        commands = np.clip(rng.uniform(-0.1, 0.1, (n - 1, a)) * vmax,
+                           model.actuators.lower, model.actuators.upper)
     return InitialGuess(
         states=states,
-        commands=np.zeros((n - 1, a)),
+        commands=commands,
         forces=np.zeros((n - 1, m, d)),
         horizon=horizon,
         init=name,

@@ -712,10 +712,13 @@ def _rate(ok: int, n: int) -> str:
 
 
 def _table(title: str, rows: Sequence[SweepRow], key: Callable[[SweepRow], Any]) -> list[str]:
-    lines = [f"| {title} | scenarios | verified-solved |", "|---|---:|---:|"]
+    lines = [f"| {title} | scenarios | verified-solved | median time |", "|---|---:|---:|---:|"]
     for value in sorted({key(r) for r in rows}):
         group = [r for r in rows if key(r) == value]
-        lines.append(f"| {value} | {len(group)} | {_rate(sum(r.ok for r in group), len(group))} |")
+        times = [r.time for r in group if r.time is not None]
+        median = f"{np.median(times):.1f} s" if times else "-"
+        lines.append(f"| {value} | {len(group)} | {_rate(sum(r.ok for r in group), len(group))} "
+                     f"| {median} |")
     return lines
 
 
@@ -734,7 +737,7 @@ def summary_markdown(result: SweepResult) -> str:
         "# fieldplan sweep",
         "",
         f"{s.count} random scenarios ({balls}; kinds "
-        f"{', '.join(s.kinds)}) on a {s.grid[0]} x {s.grid[1]} grid, horizon {s.horizon:g} s, "
+        f"{', '.join(s.kinds)}), grid {s.grid[0]} x {s.grid[1]}, horizon {s.horizon:g} s, "
         f"sample time {s.sample_time:g} s, method {s.method}, sweep seed {s.seed}; planned on "
         f"{where} in {result.wall_time:.0f} s.",
         "",

@@ -58,6 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fieldplan: interrupted", file=sys.stderr)
         code = 130
+    except BrokenPipeError:  # e.g. `fieldplan show plan.json | head`
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the final flush
+        except OSError:
+            pass
+        code = 0
     return code
 
 

@@ -78,9 +78,15 @@ OBJECT_KEYS = ("gamma", "clausius_mossotti")
 
 def _number(table: Mapping[str, Any], key: str, where: str, default: float) -> float:
     value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{where}.{key}: must be a finite number, not {value!r}")
-    return float(value)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where}.{key}: must be a number, not {type(value).__name__}")
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number) or abs(number) > 1e100:
+        raise ValueError(f"{where}.{key}: must be a finite number")
+    return number
 
 
 @dataclass(frozen=True)
@@ -164,7 +170,12 @@ class DielectrophoresisField:
             else:
                 k = _number(o.field, "clausius_mossotti", where, val["clausius_mossotti"])
                 _check_cm(k, f"{where}.clausius_mossotti")
-                g = 2.0 * math.pi * EPS0 * val["permittivity"] * o.radius**3 * k
+                try:
+                    g = 2.0 * math.pi * EPS0 * val["permittivity"] * o.radius**3 * k
+                except OverflowError:
+                    g = math.inf
+            if not math.isfinite(g):
+                raise ValueError(f"objects[{j}].radius: too large for a finite DEP force")
             gammas.append(g)
         return cls(actuators=actuators, gamma=np.array(gammas), voltage=val["voltage"],
                    electrode_size=val["electrode_size"], height=val["height"])

@@ -204,13 +204,17 @@ def field_class(model: str, path: str | None = None) -> type:
         raise ValueError(f"unknown field model {model!r} (built in: {known}; a plugin is "
                          f"given as \"package.module:ClassName\")")
     module_name, _, class_name = target.partition(":")
-    if path and model not in BUILTIN_FIELDS and path not in sys.path:
-        sys.path.insert(0, path)
+    added = bool(path) and model not in BUILTIN_FIELDS and path not in sys.path
+    if added:
+        sys.path.insert(0, str(path))  # for this import only; the module stays cached
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # any import failure of a user's module
         raise ValueError(f"cannot import module {module_name!r} of field model {model!r}: "
                          f"{type(exc).__name__}: {exc}") from None
+    finally:
+        if added and str(path) in sys.path:
+            sys.path.remove(str(path))
     cls = getattr(module, class_name, None)
     if cls is None or not isinstance(cls, type):
         raise ValueError(f"module {module_name!r} has no class {class_name!r}")
