@@ -226,6 +226,11 @@ def _base_docs() -> list[dict[str, Any]]:
 
 
 BASE_DOCS = _base_docs()
+#: The examples that need their file's folder (a plugin field's module beside them); the
+#: file tests copy those modules beside the files they write.
+FILE_ONLY_DOCS = [d for d in (tomllib.loads(p.read_text()) for p in EXAMPLES)
+                  if not _loads_as_a_dict(d)]
+PLUGIN_MODULES = sorted((ROOT / "examples").glob("*.py"))
 
 
 def _paths(node: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
@@ -255,9 +260,9 @@ _OTHER_TYPES = ["text", "", True, False, 3, 2.5, [], [1.0], [1.0, 2.0, 3.0], [[0
 
 
 @st.composite
-def mutated_docs(draw: st.DrawFn) -> dict[str, Any]:
-    """A valid scenario with one to three mutations."""
-    doc = copy.deepcopy(draw(st.sampled_from(BASE_DOCS)))
+def mutated_docs(draw: st.DrawFn, bases: list[dict[str, Any]] = BASE_DOCS) -> dict[str, Any]:
+    """A valid scenario (one of ``bases``) with one to three mutations."""
+    doc = copy.deepcopy(draw(st.sampled_from(bases)))
     for _ in range(draw(st.integers(1, 3))):
         paths = _paths(doc)
         if not paths:
@@ -329,7 +334,17 @@ def test_the_unmutated_base_documents_load():
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
-    return tmp_path_factory.mktemp("fuzz")
+    path = tmp_path_factory.mktemp("fuzz")
+    for module in PLUGIN_MODULES:
+        (path / module.name).write_text(module.read_text())
+    return path
+
+
+def test_the_examples_that_need_their_folder_load_from_a_file(folder):
+    for i, doc in enumerate(FILE_ONLY_DOCS):
+        path = folder / f"example{i}.toml"
+        path.write_text(to_toml(doc))
+        assert check_contract(lambda path=path: load_scenario(path), str(path))
 
 
 def _write_and_load(folder: Path, name: str, data: bytes) -> Scenario | None:
@@ -339,7 +354,7 @@ def _write_and_load(folder: Path, name: str, data: bytes) -> Scenario | None:
 
 
 @PROPS
-@given(mutated_docs())
+@given(mutated_docs(bases=BASE_DOCS + FILE_ONLY_DOCS))
 def test_mutated_scenario_files_load_or_fail_in_one_line(folder, doc):
     try:
         text = to_toml(doc)
@@ -356,7 +371,8 @@ def test_arbitrary_text_and_bytes_load_or_fail_in_one_line(folder, data):
 
 
 @PROPS
-@given(mutated_docs(), st.integers(0, 10**6), st.sampled_from(["", "x", "]", "=", "\n[", '"']))
+@given(mutated_docs(bases=BASE_DOCS + FILE_ONLY_DOCS), st.integers(0, 10**6),
+       st.sampled_from(["", "x", "]", "=", "\n[", '"']))
 def test_damaged_scenario_text_loads_or_fails_in_one_line(folder, doc, at, junk):
     try:
         text = to_toml(doc)

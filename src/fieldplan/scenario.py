@@ -475,8 +475,9 @@ def _validate_field_model(s: Scenario) -> None:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(s.source, "field", msg) from None
     if getattr(field_obj, "dim", s.dim) != s.dim:
-        raise InputError(s.source, "field.model",
-                         f"is a {field_obj.dim}-D field, the workspace is {s.dim}-D")
+        raise InputError(
+            s.source, "field.model", f"is a {field_obj.dim}-D field, the workspace is {s.dim}-D"
+        )
 
 
 class _Reader:
@@ -539,7 +540,7 @@ class _Reader:
         if kind is int:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.fail(key, f"must be an integer, not {_kind(value)}")
-            if abs(value) > 10**9:
+            if abs(value) > 10**15:
                 raise self.fail(key, "is too large an integer")
             return value
         if kind is bool:
@@ -610,10 +611,16 @@ def _read_platform(
         rows = []
         for i, pt in enumerate(explicit):
             if not isinstance(pt, list) or len(pt) not in (2, 3) or len(pt) != len(explicit[0]):
-                raise r.fail(f"platform.actuators[{i}]",
-                             "must be a position [x, y] (or [x, y, z]) like the first one")
-            rows.append(tuple(r.check_type(f"platform.actuators[{i}][{k}]", v, float)
-                              for k, v in enumerate(pt)))
+                raise r.fail(
+                    f"platform.actuators[{i}]",
+                    "must be a position [x, y] (or [x, y, z]) like the first one",
+                )
+            rows.append(
+                tuple(
+                    r.check_type(f"platform.actuators[{i}][{k}]", v, float)
+                    for k, v in enumerate(pt)
+                )
+            )
         actuators = tuple(rows)
         if "grid" in doc:
             raise r.fail("platform.grid", "give either grid or actuators, not both")
@@ -633,8 +640,7 @@ def _read_platform(
         else:
             pitch = 0.025
     else:
-        pitch = r.positive("platform.pitch",
-                           r.get(doc, "platform.pitch", float, fallback=defaults))
+        pitch = r.positive("platform.pitch", r.get(doc, "platform.pitch", float, fallback=defaults))
     origin = r.vector(doc, "platform.origin", (2, 3), default=None, fallback=defaults)
     dim_hint = len(origin) if origin is not None else None
     ws = r.get(doc, "platform.workspace", object, default=None, fallback=defaults)
@@ -673,8 +679,9 @@ def _read_platform(
     if dim_hint is not None and dim_hint != dim:
         raise r.fail("platform.origin", f"must have {dim} components like the workspace")
     if actuators is not None and len(actuators[0]) != dim:
-        raise r.fail("platform.actuators", f"positions must have {dim} components like the "
-                     "workspace")
+        raise r.fail(
+            "platform.actuators", f"positions must have {dim} components like the workspace"
+        )
     bounds = r.vector(doc, "platform.command_bounds", 2, default=(0.0, 1.0), fallback=defaults)
     if not bounds[1] > bounds[0]:
         raise r.fail(
@@ -764,8 +771,11 @@ def _read_object(
     else:
         for key in ("c", "b"):
             if key in doc:
-                raise r.fail(f"{p}.{key}", f"only used by the monopole field, not "
-                             f"{field_spec.model!r} (use {p}.field = {{...}})")
+                raise r.fail(
+                    f"{p}.{key}",
+                    f"only used by the monopole field, not "
+                    f"{field_spec.model!r} (use {p}.field = {{...}})",
+                )
         c = b = 0.0
     rolling = r.get(doc, f"{p}.rolling", bool, fallback=defaults, default=True)
     body = r.get(doc, f"{p}.body", str, default="rolling" if rolling else "point")
@@ -779,10 +789,12 @@ def _read_object(
         if body == "overdamped":
             for key, vel in (("start_velocity", v0), ("goal_velocity", vg)):
                 if any(x != 0.0 for x in vel):
-                    raise r.fail(f"{p}.{key}", "an overdamped particle has no velocity state: "
-                                 "it must be zero")
+                    raise r.fail(
+                        f"{p}.{key}",
+                        "an overdamped particle has no velocity state: it must be zero",
+                    )
     elif "drag" in doc:
-        raise r.fail(f"{p}.drag", "only used with body = \"drag\" or \"overdamped\"")
+        raise r.fail(f"{p}.drag", 'only used with body = "drag" or "overdamped"')
     fparams = doc.get("field", {})
     if not isinstance(fparams, Mapping):
         raise r.fail(f"{p}.field", "must be a table of field parameters")
@@ -945,8 +957,8 @@ def _validate_geometry(s: Scenario) -> None:
                 raise InputError(
                     s.source,
                     f"objects[{j}].{key}",
-                    f"{list(p)} is outside the workspace (the center must stay one radius, "
-                    f"{o.radius:g} m, inside {list(s.platform.workspace_lower)}.."
+                    f"{[float(x) for x in p]} is outside the workspace (the center must "
+                    f"stay one radius, {o.radius:g} m, inside {list(s.platform.workspace_lower)}.."
                     f"{list(s.platform.workspace_upper)})",
                 )
     for j, o in enumerate(s.objects):

@@ -70,7 +70,7 @@ class SweepSettings:
     count
         Number of scenarios ``K``.
     out
-        Output folder.
+        Output folder (a ``str`` is turned into a :class:`~pathlib.Path`).
     objects
         ``(lo, hi)``: the number of balls of each scenario is drawn uniformly from ``lo..hi``.
     grid, horizon, sample_time
@@ -480,6 +480,11 @@ def run_sweep(settings: SweepSettings, stream: TextIO | None = sys.stderr) -> Sw
     ------
     InputError
         For an unusable output folder, an unavailable method or cluster.
+
+    Notes
+    -----
+    Local workers are started with the ``spawn`` method (no fork of a process that may run
+    threads), so a script that calls this must do so under ``if __name__ == "__main__":``.
     """
     check_method(settings.method)
     return run_jobs(make_jobs(settings), settings, stream)
