@@ -9,8 +9,6 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -20,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
+from .files import atomic_write_text, read_json
 from .notation import pair_indices, positions_of, velocities_of
 
 FORMAT = "fieldplan.plan/1"
@@ -261,26 +260,6 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename,
-    so that an existing file is only ever replaced by a complete new one."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def load_plan(path: str | Path) -> Plan:
     """Read a plan file.
 
@@ -290,14 +269,7 @@ def load_plan(path: str | Path) -> Plan:
         For a missing file, a file that is not JSON or not a fieldplan plan.
     """
     src = str(path)
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(src, None, "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(src, None, f"cannot read file ({exc.__class__.__name__})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(src, None, f"not a valid JSON file: {exc}") from None
+    doc = read_json(path)
     return plan_from_dict(doc, src)
 
 

@@ -45,7 +45,8 @@ import numpy as np
 
 from .errors import InputError
 from .generate import KINDS, GenerateSettings, generate_scenario, to_toml
-from .plan import Plan, atomic_write_text
+from .files import atomic_write_text
+from .plan import Plan
 from .scenario import INITS, METHODS, scenario_from_dict
 
 #: Status of a scenario that raised instead of returning a plan.
@@ -116,6 +117,7 @@ class SweepSettings:
     workers: int | None = None
     cluster: str | None = None
     cluster_timeout: float = 20.0
+    retry: bool = True
 
     def __post_init__(self) -> None:
         def fail(key: str, problem: str) -> InputError:
@@ -168,6 +170,9 @@ class Job:
         The scenario file's path (used in messages).
     error
         Why the scenario could not be generated, if it could not.
+    retry
+        Whether a failed solve is retried with the recovery strategies of
+        :mod:`fieldplan.recovery`.
     """
 
     index: int
@@ -177,6 +182,7 @@ class Job:
     doc: dict[str, Any] | None
     source: str
     error: str = ""
+    retry: bool = True
 
 
 @dataclass(frozen=True)
@@ -305,7 +311,7 @@ def make_jobs(settings: SweepSettings) -> list[Job]:
             jobs.append(Job(i, name, kind, m, None, source, f"cannot generate: {exc.problem}"))
             continue
         doc["plan"].update(extra)
-        jobs.append(Job(i, name, kind, m, doc, source))
+        jobs.append(Job(i, name, kind, m, doc, source, retry=s.retry))
     return jobs
 
 
@@ -355,7 +361,8 @@ def plan_job(job: Job) -> tuple[SweepRow, Plan | None]:
         return _failed_row(job, "the sweep was interrupted before it started", CANCELLED), None
     try:
         from .model import build_model
-        from .solve import make_guess, plan_scenario
+        from .recovery import plan_with_recovery
+        from .solve import make_guess
         from .verify import verify_plan
 
         scenario = scenario_from_dict(job.doc, source=job.source)
@@ -369,8 +376,12 @@ def plan_job(job: Job) -> tuple[SweepRow, Plan | None]:
             scenario = scenario.with_plan(init="linear")
             guess = make_guess(scenario, model)
             init = f"linear ({init} failed)"
-        plan = plan_scenario(scenario, quiet=True, should_stop=_stop_requested, guess=guess)
+        plan = plan_with_recovery(scenario, retry=job.retry, guess=guess,
+                                  should_stop=_stop_requested)
         verdict = verify_plan(scenario, plan)
+        winner = plan.solver.extra.get("recovered_by")
+        if winner and len(plan.solver.extra.get("attempts", [])) > 1:
+            init = f"{init}; recovered by {winner}"
     except Exception as exc:  # a failure to record, not to crash on
         return _failed_row(job, _one_line(exc), time_=time.perf_counter() - t0), None
     elapsed = time.perf_counter() - t0

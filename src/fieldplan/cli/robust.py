@@ -69,6 +69,8 @@ def register(sub: Any) -> None:
                    help="draw ball radii from A..B m (default: 5 mm balls)")
     s.add_argument("--time-limit", type=float, help="solver wall-time limit per scenario, s")
     s.add_argument("--max-iter", type=int, help="solver iteration limit per scenario")
+    s.add_argument("--no-retry", action="store_true",
+                   help="no recovery strategies after a failed solve (to measure their effect)")
     s.add_argument("--workers", type=int, metavar="W",
                    help="scenarios planned at once (default: CPU cores, or cluster threads)")
     s.add_argument("--cluster", metavar="ADDRESS",
@@ -137,6 +139,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         init=args.init,
         time_limit=args.time_limit,
         max_iter=args.max_iter,
+        retry=not args.no_retry,
         workers=args.workers,
         cluster=args.cluster,
         cluster_timeout=args.cluster_timeout,

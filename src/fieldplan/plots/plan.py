@@ -8,8 +8,6 @@ Every function draws in SI data coordinates and labels the ticks in mm / mN (see
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
 
+from ..files import atomic_path
 from .common import (
     COMMAND_CMAP,
     _darken,
@@ -40,13 +39,6 @@ from .common import (
 if TYPE_CHECKING:
     from ..plan import Plan
 
-def _read_umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _read_umask()
 
 #: Resolution of saved PNG files.
 DPI = 120
@@ -540,19 +532,8 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = DPI) -> Path:
         ``path``.
     """
     path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=folder)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
     return path
 
 

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..plan import Plan, atomic_write_text
+from ..files import atomic_write_text, read_json
+from ..plan import Plan
 from ..scenario import Scenario
 from .platform import Contact, ObstacleContact
 
@@ -394,14 +395,7 @@ def load_run(path: str | Path) -> Run:
         For a missing file, a file that is not JSON or not a fieldplan run.
     """
     src = str(path)
-    try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(src, None, "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(src, None, f"cannot read file ({exc.__class__.__name__})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(src, None, f"not a valid JSON file: {exc}") from None
+    doc = read_json(path)
     return run_from_dict(doc, src)
 
 
