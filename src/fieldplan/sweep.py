@@ -44,8 +44,8 @@ from typing import Any, TextIO
 import numpy as np
 
 from .errors import InputError
-from .generate import KINDS, GenerateSettings, generate_scenario, to_toml
 from .files import atomic_write_text
+from .generate import KINDS, GenerateSettings, generate_scenario, to_toml
 from .plan import Plan
 from .scenario import INITS, METHODS, scenario_from_dict
 
