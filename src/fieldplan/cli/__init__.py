@@ -25,7 +25,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, plan_cmds
+    from . import bench, plan_cmds, robust, track
 
     parser = _Parser(
         prog="fieldplan",
@@ -35,13 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     plan_cmds.register(sub)
-    import importlib
-
-    for name in ("track", "robust"):  # TODO(finalize): plain imports once both exist
-        try:
-            importlib.import_module(f"{__name__}.{name}").register(sub)
-        except ModuleNotFoundError:
-            pass
+    track.register(sub)
+    robust.register(sub)
     bench.register(sub)
     return parser
 
