@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,9 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
+from .obstacles import Obstacle
+from .reader import Reader as _Reader
+from .reader import kind_of as _kind
 
 #: Defaults of the ``magman`` preset, see ``shared/reference/magman-parameters.md``.
 MAGMAN = {
@@ -154,45 +157,6 @@ class ObjectSpec:
     def effective_mass(self) -> float:
         """``7/5 m`` for a rolling ball, ``m`` otherwise (paper eq. 16)."""
         return 1.4 * self.mass if self.body == "rolling" else self.mass
-
-
-@dataclass(frozen=True)
-class Obstacle:
-    """A static obstacle that every object must keep clear of (by its radius + margin).
-
-    Attributes
-    ----------
-    shape
-        ``"disc"`` (a sphere in 3D) or ``"box"`` (axis-aligned).
-    center, radius
-        For a disc, m.
-    lower, upper
-        Corners of a box, m.
-    """
-
-    shape: str
-    center: tuple[float, ...] = ()
-    radius: float = 0.0
-    lower: tuple[float, ...] = ()
-    upper: tuple[float, ...] = ()
-
-    def distance(self, p: np.ndarray) -> np.ndarray:
-        """Distance from points ``(..., D)`` to the obstacle's surface (negative inside), m."""
-        p = np.asarray(p, dtype=float)
-        if self.shape == "disc":
-            return np.linalg.norm(p - np.asarray(self.center), axis=-1) - self.radius
-        lo, hi = np.asarray(self.lower), np.asarray(self.upper)
-        c, half = (lo + hi) / 2, (hi - lo) / 2
-        q = np.abs(p - c) - half
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-        inside = np.minimum(np.max(q, axis=-1), 0.0)
-        return outside + inside
-
-    def to_dict(self) -> dict[str, Any]:
-        """The ``[[obstacles]]`` table."""
-        if self.shape == "disc":
-            return {"shape": "disc", "center": list(self.center), "radius": self.radius}
-        return {"shape": "box", "lower": list(self.lower), "upper": list(self.upper)}
 
 
 @dataclass(frozen=True)
@@ -478,120 +442,6 @@ def _validate_field_model(s: Scenario) -> None:
         raise InputError(
             s.source, "field.model", f"is a {field_obj.dim}-D field, the workspace is {s.dim}-D"
         )
-
-
-class _Reader:
-    """Typed access to a parsed TOML document with one-line errors."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, key: str | None, problem: str) -> InputError:
-        return InputError(self.source, key, problem)
-
-    def known(self, table: Mapping[str, Any], prefix: str, allowed: set[str]) -> None:
-        for key in table:
-            if key not in allowed:
-                shown = key if key.isprintable() else repr(key)
-                full = f"{prefix}.{shown}" if prefix else shown
-                raise self.fail(full, f"unknown key (allowed here: {', '.join(sorted(allowed))})")
-
-    def table(self, doc: Mapping[str, Any], key: str, required: bool) -> Mapping[str, Any]:
-        if key not in doc:
-            if required:
-                raise self.fail(key, f"missing table [{key}]")
-            return {}
-        value = doc[key]
-        if not isinstance(value, Mapping):
-            raise self.fail(key, f"must be a table [{key}], not {_kind(value)}")
-        return value
-
-    def get(
-        self,
-        table: Mapping[str, Any],
-        key: str,
-        kind: type | tuple[type, ...],
-        *,
-        default: Any = ...,
-        fallback: Mapping[str, Any] | None = None,
-    ) -> Any:
-        short = key.rsplit(".", 1)[-1]
-        if short in table:
-            value = table[short]
-        elif fallback is not None and short in fallback:
-            value = fallback[short]
-        elif default is ...:
-            raise self.fail(key, "missing key")
-        else:
-            return default
-        return self.check_type(key, value, kind)
-
-    def check_type(self, key: str, value: Any, kind: type | tuple[type, ...]) -> Any:
-        if kind is float:
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise self.fail(key, f"must be a number, not {_kind(value)}")
-            try:
-                value = float(value)
-            except OverflowError:
-                raise self.fail(key, "is too large a number") from None
-            if not math.isfinite(value) or abs(value) > 1e100:
-                raise self.fail(key, "must be a finite number")
-            return value
-        if kind is int:
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise self.fail(key, f"must be an integer, not {_kind(value)}")
-            if abs(value) > 10**15:
-                raise self.fail(key, "is too large an integer")
-            return value
-        if kind is bool:
-            if not isinstance(value, bool):
-                raise self.fail(key, f"must be true or false, not {_kind(value)}")
-            return value
-        if kind is str:
-            if not isinstance(value, str):
-                raise self.fail(key, f"must be a string, not {_kind(value)}")
-            return value
-        return value
-
-    def vector(
-        self,
-        table: Mapping[str, Any],
-        key: str,
-        length: int | Sequence[int],
-        *,
-        default: Any = ...,
-        fallback: Mapping[str, Any] | None = None,
-        kind: type = float,
-    ) -> tuple[Any, ...]:
-        value = self.get(table, key, object, default=default, fallback=fallback)
-        if value is default and default is not ...:
-            return default
-        lengths = (length,) if isinstance(length, int) else tuple(length)
-        if not isinstance(value, list) or len(value) not in lengths:
-            want = " or ".join(str(n) for n in lengths)
-            raise self.fail(key, f"must be a list of {want} numbers, not {_kind(value)}")
-        return tuple(self.check_type(f"{key}[{i}]", v, kind) for i, v in enumerate(value))
-
-    def positive(self, key: str, value: float) -> float:
-        if not value > 0:
-            raise self.fail(key, f"must be positive, got {value:g}")
-        return value
-
-
-def _kind(value: Any) -> str:
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int):
-        return "an integer"
-    if isinstance(value, float):
-        return "a number"
-    if isinstance(value, str):
-        return f"the string {value!r}"
-    if isinstance(value, list):
-        return f"a list of {len(value)}"
-    if isinstance(value, Mapping):
-        return "a table"
-    return type(value).__name__
 
 
 def _read_platform(
