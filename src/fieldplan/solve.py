@@ -184,7 +184,7 @@ def make_guess(
     )
 
 
-def ipopt_options(scenario: Scenario, quiet: bool = True) -> dict[str, Any]:
+def ipopt_options(scenario: Scenario) -> dict[str, Any]:
     """IPOPT options (MUMPS, exact Hessian) from the scenario's settings."""
     p = scenario.plan
     opts: dict[str, Any] = {
@@ -215,7 +215,6 @@ def solve_transcription(
     failed_eval = None
     if tr.solve is not None:  # the method runs its own solve loop
         setup = 0.0
-        x0 = None
         t1 = time.perf_counter()
         z, rs, iters, method_extra = tr.solve(guess, progress=progress, should_stop=should_stop)
         z = np.asarray(z, dtype=float).ravel()
