@@ -165,6 +165,32 @@ class _Layout:
         return np.full((count, 1), self.blocks.offsets["T"], dtype=np.int64)
 
 
+def _held_force_rows(
+    integrator: str,
+    x0: Any,
+    x1: Any,
+    h: Any,
+    me: float,
+    force: Any,
+    scaling: Scaling,
+    j: int,
+    rows: list[Any],
+    labels: list[tuple[str, int]],
+) -> None:
+    """Append object ``j``'s rows of one stage with the force held: per axis a position row
+    (RK4 is exact for a constant force: trapezoidal positions; Euler: explicit) and a
+    force row ``m_e (v[n+1] - v[n]) / h = F``, in the baseline's scaled units."""
+    for ax in range(x0.numel() // 2):
+        pos0, vel0, pos1, vel1 = x0[2 * ax], x0[2 * ax + 1], x1[2 * ax], x1[2 * ax + 1]
+        if integrator == "rk4":
+            rows.append((pos1 - pos0 - h / 2 * (vel0 + vel1)) / scaling.position)
+        else:
+            rows.append((pos1 - pos0 - h * vel0) / scaling.position)
+        labels.append(("dynamics", j))
+        rows.append((me * (vel1 - vel0) / h - force[ax]) / scaling.force[j])
+        labels.append(("force", j))
+
+
 def _stage_kernel(
     scenario: Scenario, model: Model, scaling: Scaling, free_time: bool
 ) -> tuple[_Kernel, list[tuple[str, int]]]:
@@ -196,15 +222,7 @@ def _stage_kernel(
         if p.hold == "force":
             me = body.effective_mass
             force = model.field.force_sym(j, x0[0::2], vk)
-            for ax in range(d):
-                pos0, vel0, pos1, vel1 = x0[2 * ax], x0[2 * ax + 1], x1[2 * ax], x1[2 * ax + 1]
-                if p.integrator == "rk4":  # exact for a constant force: trapezoidal positions
-                    rows.append((pos1 - pos0 - h / 2 * (vel0 + vel1)) / scaling.position)
-                else:
-                    rows.append((pos1 - pos0 - h * vel0) / scaling.position)
-                labels.append(("dynamics", j))
-                rows.append((me * (vel1 - vel0) / h - force[ax]) / scaling.force[j])
-                labels.append(("force", j))
+            _held_force_rows(p.integrator, x0, x1, h, me, force, scaling, j, rows, labels)
         else:
 
             def rhs(s: Any, j: int = j, body: Any = body) -> Any:
@@ -255,15 +273,7 @@ def _local_stage_kernel(
         r2 = ca.sum1(diff * diff) + float(field_.b[j]) ** 2  # type: ignore[attr-defined]
         wgt = float(field_.c[j]) / r2**3  # type: ignore[attr-defined]
         force = ca.mtimes(diff, (wgt * vk[j * coils : (j + 1) * coils].T).T)  # eq. (18)
-        for ax in range(d):
-            pos0, vel0, pos1, vel1 = x0[2 * ax], x0[2 * ax + 1], x1[2 * ax], x1[2 * ax + 1]
-            if p.integrator == "rk4":
-                rows.append((pos1 - pos0 - h / 2 * (vel0 + vel1)) / scaling.position)
-            else:
-                rows.append((pos1 - pos0 - h * vel0) / scaling.position)
-            labels.append(("dynamics", j))
-            rows.append((me * (vel1 - vel0) / h - force[ax]) / scaling.force[j])
-            labels.append(("force", j))
+        _held_force_rows(p.integrator, x0, x1, h, me, force, scaling, j, rows, labels)
     return _make_kernel("stage_local", ca.vertcat(*parts), _vcat(rows), q), labels
 
 
