@@ -27,8 +27,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from fieldplan import problems
-from fieldplan.scenario import Scenario
+# one BLAS thread per run, as the CLI sets it (see fieldplan.cli); inherited by the workers
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+from fieldplan import problems  # noqa: E402
+from fieldplan.scenario import Scenario  # noqa: E402
 
 #: name -> (scenario from the shared problem library, initializer or None for ``--init``)
 CASES: dict[str, tuple[Callable[[], Scenario], str | None]] = {

@@ -80,6 +80,23 @@ def test_feedback_beats_feedforward_under_mismatch() -> None:
     np.testing.assert_array_equal(ol.commands, plan.commands)
 
 
+def test_disturbance_observer_removes_the_lag_of_unmodelled_damping() -> None:
+    """Same seed, noise and one sample of delay: the observer at least halves the NRMSE that
+    damping and rolling resistance leave to eq. (29) alone, and the final error with it."""
+    plan = plan_of("four", 2.0)
+    plant = PlantSettings(
+        mismatch=Mismatch(c=0.05, b=0.02, damping=0.01, rolling=0.002), noise=2e-4, delay=1
+    )
+
+    def run(observer: bool) -> Run:
+        ctrl = ControllerSettings(delay_compensation=1, disturbance_observer=observer)
+        return track(plan, TrackSettings(plant=plant, controller=ctrl), seed=5)
+
+    with_obs, without = run(True), run(False)
+    assert with_obs.nrmse.mean() < 0.5 * without.nrmse.mean()
+    assert with_obs.final_error.mean() < 0.5 * without.final_error.mean()
+
+
 def test_delay_compensation_pays_with_a_delayed_camera() -> None:
     plan = plan_of("single")
     plant = PlantSettings(delay=1)

@@ -1,4 +1,4 @@
-"""Velocity filter (paper eq. 27) and LQR gain (eq. 29)."""
+"""Velocity filter (paper eq. 27), disturbance observer and LQR gain (eq. 29)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from fieldplan.tracking.estimator import VelocityFilter
+from fieldplan.model import PointMass
+from fieldplan.tracking.estimator import DisturbanceObserver, VelocityFilter
 from fieldplan.tracking.lqr import dlqr, double_integrator, riccati_residual, tracking_gain
 
 TS = 0.01
@@ -92,3 +93,27 @@ def test_tracking_gain_units() -> None:
     assert force[0, 1] > 20 * acc[0, 1]
     with pytest.raises(ValueError):
         tracking_gain(TS, 2, lqr_input="torque")
+
+
+@pytest.mark.parametrize("noise", [0.0, 2e-4])
+def test_disturbance_observer_finds_an_unmodelled_force(noise: float) -> None:
+    """A 10 mm ball pushed by a known force plus a constant unknown one, seen by a noisy
+    camera: the observer's estimate converges to the unknown force (3 mN on x, -2 mN on y),
+    and stays near zero on a second ball that has none."""
+    me = 7 / 5 * 0.00419
+    body = PointMass(effective_mass=me, dim=2)
+    obs = DisturbanceObserver([body, body], TS, np.zeros((2, 2)), noise=2e-4, rate=0.02)
+    unknown = np.array([[3e-3, -2e-3], [0.0, 0.0]])
+    rng = np.random.default_rng(0)
+    p = np.zeros((2, 2))
+    v = np.zeros((2, 2))
+    est = []
+    for n in range(300):
+        known = 2e-3 * np.sin(2 * np.pi * n * TS) * np.ones((2, 2))
+        est.append(obs.correct(p + noise * rng.standard_normal(p.shape)))
+        obs.predict(known)
+        a = (known + unknown) / me
+        p = p + TS * v + 0.5 * TS * TS * a
+        v = v + TS * a
+    tail = np.mean(est[-50:], axis=0)
+    np.testing.assert_allclose(tail, unknown, atol=3e-4)

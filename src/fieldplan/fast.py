@@ -66,6 +66,12 @@ class FastSettings:
     smooth
         Also smooth the bent paths by a positions-only NLP (measured: often a worse local
         optimum, off by default).
+    retime
+        Re-time the initial paths with one smooth time law for every object
+        (:func:`fieldplan.fast_solve.retime_paths`).
+    allocate
+        Start the commands at the allocation of the forces the initial paths need
+        (:func:`fieldplan.fast_solve.allocated_commands`) instead of zero.
     coils
         Coil locality: first solve with each ball seeing only its ``coils`` nearest coils
         at each stage (chosen on the current iterate), then polish with every coil,
@@ -78,6 +84,8 @@ class FastSettings:
     max_rounds: int = 4
     bend: float = 0.5
     smooth: bool = False
+    retime: bool = True
+    allocate: bool = True
     coils: int = 16
 
 

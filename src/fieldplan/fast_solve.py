@@ -7,6 +7,13 @@
    each other, where the collision constraint has a zero gradient). Optionally
    (``FastSettings.smooth``) they are then smoothed by a small positions-only NLP on a
    coarse grid; measured, that often leads to a worse local optimum, so it is off.
+   The paths are then re-timed (``FastSettings.retime``: one smooth time law for every
+   object, :func:`retime_paths`, so the paths' clearances are kept and every object starts
+   and stops at rest) and the commands set to the bounded least-squares allocation of the
+   forces the re-timed paths need (``FastSettings.allocate``, :func:`allocated_commands`),
+   instead of Algorithm 1's zeros. Measured on ``examples/rearrange8.toml`` (RRT start,
+   one thread): 287 IPOPT iterations and cost 7.51 from the bent guess with zero commands,
+   179 and 6.35 re-timed, 92 and 5.93 re-timed and allocated.
 2. **Pair screening.** Only pairs that come within ``screen_distance`` pitches of contact
    in the current iterate get collision rows; the solution is checked against every pair
    and the solve repeated, warm-started, with the violated pairs added, until no pair is
@@ -35,6 +42,8 @@ import numpy as np
 
 from .fast import nearest_coils
 from .initializers import InitialGuess, states_from_positions
+from .model import Model
+from .model.allocation import AllocationProblem, DaqpAllocator
 from .notation import pair_indices
 from .scenario import Scenario
 from .solve import IterationCallback
@@ -139,6 +148,43 @@ def smooth_paths(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
     return fine
 
 
+def retime_paths(positions: np.ndarray) -> np.ndarray:
+    """``positions (N, M, D)`` along the same paths under the time law ``3 s^2 - 2 s^3``.
+
+    One law for every object, so who is where *relative to the others* at a given fraction
+    of the path is unchanged (the paths' clearances are kept); every object starts and
+    stops at rest with a bounded acceleration, instead of Algorithm 1's constant speed.
+    """
+    n = positions.shape[0]
+    s = np.linspace(0.0, 1.0, n)
+    law = 3 * s**2 - 2 * s**3
+    flat = positions.reshape(n, -1)
+    out = np.stack([np.interp(law, s, flat[:, i]) for i in range(flat.shape[1])], axis=1)
+    return out.reshape(positions.shape)
+
+
+def allocated_commands(model: Model, states: np.ndarray, horizon: float) -> np.ndarray:
+    """``(N-1, A)`` commands that best produce the forces ``states (N, M, 2D)`` need.
+
+    At stage ``n`` the force held over the step is ``m_e (vel[n+1] - vel[n]) / h``; the
+    commands are the bounded least-squares allocation of those forces for all objects at
+    once at the stage's positions (:class:`fieldplan.model.allocation.DaqpAllocator`).
+    """
+    n, m, dd = states.shape
+    h = horizon / (n - 1)
+    pos = states[:, :, 0::2]
+    vel = states[:, :, 1::2]
+    me = np.array([b.effective_mass for b in model.bodies])
+    forces = me[None, :, None] * (vel[1:] - vel[:-1]) / h  # (N-1, M, D)
+    allocator = DaqpAllocator(AllocationProblem.for_model(model))
+    field_ = model.field
+    out = np.zeros((n - 1, model.actuators.count))
+    for k in range(n - 1):
+        gains = np.stack([field_.gains(j, pos[k, j]) for j in range(m)])  # (M, A, D)
+        out[k] = allocator.solve(gains, forces[k])
+    return out
+
+
 def _violation(
     lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray, ubg: np.ndarray
 ) -> Callable[[np.ndarray, np.ndarray], float]:
@@ -154,7 +200,12 @@ def _violation(
 
 
 #: Coil locality is used only when there are more than this many times ``coils`` coils.
-LOCAL_FACTOR = 4
+#: Measured on ``examples/rearrange8.toml`` (64 coils, one thread): with 16 coils per ball
+#: an iteration takes 0.09 s against 0.18 s with every coil; the polish with every coil
+#: then takes 6-8 iterations (linear start: 9.0 s against 22.4 s in all; RRT start:
+#: 22.7 s against 34.9 s). With 9 or 12 coils an iteration is no cheaper and the polish
+#: longer.
+LOCAL_FACTOR = 2
 
 #: IPOPT options of the warm-started rounds (after added pairs, or the exact-field polish).
 WARM_OPTIONS: dict[str, Any] = {
@@ -252,10 +303,16 @@ def solve_fast(
         positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
         if settings.smooth:
             positions = smooth_paths(scenario, positions)
-        states = states_from_positions(positions, guess.horizon)
-    else:
+    commands = guess.commands
+    if from_plan:
         states = guess.states
-    z = np.clip(tr.pack(states, guess.commands, None, guess.horizon), tr.lbx, tr.ubx)
+    else:
+        if settings.retime:
+            positions = retime_paths(positions)
+        states = states_from_positions(positions, guess.horizon)
+        if settings.allocate and tr.model.field.linear_in_command:
+            commands = allocated_commands(tr.model, states, guess.horizon)
+    z = np.clip(tr.pack(states, commands, None, guess.horizon), tr.lbx, tr.ubx)
     extra["warm_start_time"] = time.perf_counter() - start
 
     all_pairs = pair_indices(scenario.n_objects)
@@ -266,8 +323,6 @@ def solve_fast(
         pairs = list(all_pairs)
     model = tr.model
     n_coils = settings.coils
-    # measured: on 8 x 8 coils (A = 64) locality with 16 coils saves about as much per
-    # iteration as the extra iterations and the polish cost; it pays on larger grids
     local = (
         0 < LOCAL_FACTOR * n_coils < model.actuators.count
         and problem.local_coils_supported(scenario, model)

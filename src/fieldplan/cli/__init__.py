@@ -11,7 +11,15 @@ import os
 import sys
 from collections.abc import Sequence
 
-from ..errors import InputError
+# One BLAS / OpenMP thread per process, set before NumPy or CasADi load OpenBLAS: measured
+# on the eight-ball solve on a 2-core machine, OpenBLAS's worker threads (CasADi's MUMPS,
+# NumPy) spent 8 s of 18 s CPU spinning in the kernel for the same 9.5 s wall time as one
+# thread; the cores are better used by parallel runs (`track --runs`, `sweep`, `bench`).
+# A value the user set is kept.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+from ..errors import InputError  # noqa: E402 - after the thread settings
 
 EXIT_OK, EXIT_NOT_SOLVED, EXIT_BAD_INPUT = 0, 1, 2
 

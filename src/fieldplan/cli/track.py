@@ -155,6 +155,11 @@ def register(subparsers: Any) -> None:
         help="samples of delay the controller predicts over (default: the --delay value)",
     )
     g.add_argument(
+        "--no-observer",
+        action="store_true",
+        help="no disturbance observer: the paper's controller (eq. 29) as written",
+    )
+    g.add_argument(
         "--allocator",
         choices=("daqp", "bvls"),
         default="daqp",
@@ -197,6 +202,9 @@ def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") 
                 filter_time=args.filter_time,
                 mode=args.mode,
                 delay_compensation=comp,
+                disturbance_observer=not args.no_observer,
+                # an explicit camera noise; else 0.1 % of the workspace, as the plant's default
+                observer_noise=noise if args.noise and noise > 0 else None,
             ),
             allocation=AllocationSettings(solver=args.allocator),
         )

@@ -1,6 +1,9 @@
-"""State estimation from measured positions: the filtered derivative of paper eqs. (27)-(28)."""
+"""State estimation from measured positions: the filtered derivative of paper eqs. (27)-(28),
+and an observer of the force the planner's model does not know."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -81,3 +84,96 @@ class VelocityFilter:
         """Eq. (28): feed the positions and return the interleaved state estimate ``(M, 2D)``."""
         v = self.update(positions)
         return interleave(np.asarray(positions, dtype=float), v)
+
+
+class DisturbanceObserver:
+    """Unmodelled force on every object, from its measured positions and the commanded force.
+
+    Each object and axis gets the body's discretized model (:func:`~fieldplan.tracking.lqr.
+    body_model`) with a constant unknown force ``d`` added to the input::
+
+        [x, v, d][n+1] = [[A, B], [0, 1]] [x, v, d][n] + [B; 0] f[n],    y[n] = x[n] + noise
+
+    and a steady-state Kalman filter (SciPy's discrete Riccati solver) estimates ``d``: the
+    force the planner's model does not know (viscous damping, rolling resistance, the error of
+    the field constants), which the controller then subtracts from its force (the classic
+    disturbance-observer extension of eq. 29). The filter's design noises are the camera's
+    position noise ``noise`` (m, per axis) and ``rate``, the standard deviation of the
+    disturbance's change per second (N/s, a random walk).
+
+    Choice of ``rate`` (default 0.02 N/s): the disturbances to follow change on the time scale
+    of a move, e.g. damping ``0.01 N s/m`` times a speed that goes from 0 to 0.3 m/s and back
+    within a second (about 6 mN/s), or a 5-10 % force error on planned forces of ~6 mN that
+    change sign within a second (about 12 mN/s). With ``noise = 0.2 mm`` and a 10 mm ball this
+    puts the estimate's bandwidth near 3 Hz, well below the 50 Hz Nyquist rate of the loop.
+
+    The positions fed to :meth:`correct` are the camera's, which show the state ``delay``
+    samples ago; the force fed with them must be the one applied at that time, which is the
+    caller's business (the tracker keeps the history).
+
+    Parameters
+    ----------
+    bodies
+        The objects' bodies (``kind`` point, drag or overdamped).
+    sample_time
+        ``Ts``, s.
+    positions
+        ``(M, D)`` initial positions (at rest, no disturbance).
+    noise
+        Design standard deviation of the measured positions, m (> 0).
+    rate
+        Design standard deviation of the disturbance's change, N/s (> 0).
+    """
+
+    def __init__(
+        self,
+        bodies: Sequence[object],
+        sample_time: float,
+        positions: np.ndarray,
+        noise: float = 2e-4,
+        rate: float = 0.02,
+    ) -> None:
+        import scipy.linalg
+
+        from .lqr import body_model
+
+        if not noise > 0 or not rate > 0:
+            raise ValueError(f"noise and rate must be positive, got {noise!r} and {rate!r}")
+        ts = float(sample_time)
+        self._a: list[np.ndarray] = []
+        self._b: list[np.ndarray] = []
+        self._gain: list[np.ndarray] = []
+        for body in bodies:
+            a2, b2 = body_model(body, ts)
+            a1, b1 = a2[:2, :2], b2[:2, :1]  # one axis (the axes are decoupled and alike)
+            a = np.block([[a1, b1], [np.zeros((1, 2)), np.ones((1, 1))]])
+            b = np.vstack([b1, [[0.0]]])
+            c = np.array([[1.0, 0.0, 0.0]])
+            w = np.diag([0.0, 0.0, (rate * ts) ** 2])
+            p = scipy.linalg.solve_discrete_are(a.T, c.T, w, np.array([[noise**2]]))
+            gain = p @ c.T / (c @ p @ c.T + noise**2)  # (3, 1), the "current" estimator
+            self._a.append(a)
+            self._b.append(b[:, 0])
+            self._gain.append(gain[:, 0])
+        pos = np.asarray(positions, dtype=float)
+        m, d = pos.shape
+        #: ``(M, D, 3)`` estimate of ``[x, v, d]`` at the time of the last (or next) measurement
+        self._pred = np.zeros((m, d, 3))
+        self._pred[..., 0] = pos
+        self.disturbance = np.zeros((m, d))
+
+    def correct(self, positions: np.ndarray) -> np.ndarray:
+        """Feed the measured ``positions (M, D)``; returns the disturbance estimate ``(M, D)``,
+        N. Call :meth:`predict` before the next measurement."""
+        y = np.asarray(positions, dtype=float)
+        for j, gain in enumerate(self._gain):
+            self._pred[j] += (y[j] - self._pred[j, :, 0])[:, None] * gain[None, :]
+            self.disturbance[j] = self._pred[j, :, 2]
+        return self.disturbance.copy()
+
+    def predict(self, forces: np.ndarray) -> None:
+        """Move the estimate one step on under the model ``forces (M, D)`` (N) applied from
+        the time of the last measurement on."""
+        f = np.asarray(forces, dtype=float)
+        for j, (a, b) in enumerate(zip(self._a, self._b, strict=True)):
+            self._pred[j] = self._pred[j] @ a.T + f[j][:, None] * b[None, :]

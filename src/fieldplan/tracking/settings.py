@@ -225,6 +225,20 @@ class ControllerSettings:
         state that many samples ago) is moved forward with the double integrator under the
         forces commanded since, and the gains are evaluated at the moved position. 0 (default)
         does nothing; the command line sets it to ``--delay``.
+    disturbance_observer
+        Estimate the force the model does not know (damping, rolling resistance, field
+        constants) with :class:`fieldplan.tracking.estimator.DisturbanceObserver` and subtract
+        it from eq. (29)'s force (default True; ``mode = "feedback"`` only). False is the
+        paper's controller as written.
+    observer_noise
+        The observer's design position noise, m; ``None`` (default): 0.1 % of the larger side
+        of the workspace (0.2 mm on Magman, the command line's camera noise there). The
+        command line sets it to a non-zero ``--noise``.
+    observer_rate
+        The observer's design rate of change of the disturbance per second, in units of the
+        peak force of one actuator at full command (``AllocationProblem.force_scale``):
+        default 0.5 /s, 21 mN/s for a 10 mm Magman ball (see
+        :class:`~fieldplan.tracking.estimator.DisturbanceObserver`).
     """
 
     q: tuple[float, float] = (2.0, 3.0)
@@ -235,9 +249,18 @@ class ControllerSettings:
     gain_position: str = "midpoint"
     filter_reference: bool = True
     delay_compensation: int = 0
+    disturbance_observer: bool = True
+    observer_noise: float | None = None
+    observer_rate: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "q", tuple(float(v) for v in self.q))
+        noise = self.observer_noise
+        if (noise is not None and not noise > 0) or not self.observer_rate > 0:
+            raise ValueError(
+                f"observer_noise and observer_rate must be positive, got "
+                f"{self.observer_noise!r} and {self.observer_rate!r}"
+            )
         if len(self.q) != 2 or min(self.q) < 0:
             raise ValueError(f"q must be two non-negative weights, got {self.q!r}")
         if not self.r > 0:

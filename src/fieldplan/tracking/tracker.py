@@ -4,7 +4,8 @@ At every control step ``n = 0 .. N-2``::
 
     p      = platform.measure()                          camera positions (M, D)
     x_hat  = [p, H(z) p]                                 eqs. (27)-(28)
-    u      = u*[n] - K (x_hat - x*[n])                   eq. (29), per object
+    d_hat  = observer(p, forces applied)                 unmodelled force (optional)
+    u      = u*[n] - K (x_hat - x*[n]) - d_hat           eq. (29), per object
     v      = argmin ||G(p_eval)^T v - u||^2 + lambda ||v||^2,  lower <= v <= upper
     platform.apply(v)                                    v held for Ts
 
@@ -37,7 +38,7 @@ from .allocation import (
     allocate_nonlinear,
     make_allocator,
 )
-from .estimator import VelocityFilter
+from .estimator import DisturbanceObserver, VelocityFilter
 from .lqr import body_gain, body_model
 from .platform import Platform, SimulatedPlatform, field_forces
 from .run import Run
@@ -159,6 +160,14 @@ class Tracker:
         d = ctrl.delay_compensation
         ref_pos = ref[..., 0::2]
         ref_est = VelocityFilter(t_filter, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2])
+        observer = None
+        if ctrl.disturbance_observer and ctrl.mode == "feedback":
+            plat = self.scenario.platform
+            size = float(np.max(np.subtract(plat.workspace_upper, plat.workspace_lower)))
+            noise = ctrl.observer_noise or 1e-3 * size  # 0.2 mm on Magman's 0.2 m
+            rate = ctrl.observer_rate * self.problem.force_scale
+            observer = DisturbanceObserver(self.model.bodies, self.sample_time, first, noise, rate)
+        d_hat = np.zeros((m, dim))
         p = first
         for k in range(n - 1):
             if k > 0:
@@ -174,14 +183,16 @@ class Tracker:
                 achieved[k] = field_forces(field, p, v)
                 platform.apply(v)
                 continue
+            if observer is not None:
+                d_hat = observer.correct(p)
             if d:
-                x_hat = self._predict(x_hat, achieved, k, d)
+                x_hat = self._predict(x_hat, achieved + d_hat, k, d)
             if ctrl.filter_reference:
                 x_ref = ref_est.estimate(ref_pos[k])
             else:
                 x_ref = ref[k]
             err = x_hat - x_ref
-            u = plan.forces[k] - np.einsum("mij,mj->mi", self.gains, err)
+            u = plan.forces[k] - np.einsum("mij,mj->mi", self.gains, err) - d_hat
             p_hat = x_hat[:, 0::2]
             if ctrl.gain_position == "midpoint":
                 p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
@@ -217,6 +228,8 @@ class Tracker:
             achieved[k] = res.achieved
             saturated[k] = res.saturated
             seconds[k] = res.seconds
+            if observer is not None:  # the force applied at the time the camera showed
+                observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
             platform.apply(res.commands)
         measured[n - 1] = platform.measure()
         if simulated:
