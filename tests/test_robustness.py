@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 
 from fieldplan import problems
 from fieldplan.diagnose import diagnose, precheck
 from fieldplan.initializers.warm import guess_from_plan
-from fieldplan.plan import Status
+from fieldplan.plan import Status, load_plan
 from fieldplan.recovery import plan_with_recovery
 from fieldplan.scenario import scenario_from_dict
 from fieldplan.solve import plan_scenario
@@ -61,10 +64,27 @@ def test_recovery_is_logged_and_recorded(two_ball_swap):
     assert len(no_retry.solver.extra["attempts"]) == 1
 
 
-def test_warm_start_after_moving_one_start(single_ball):
+def test_warm_start_from_its_own_plan_file_converges_at_once(single_ball, tmp_path):
+    """The plan file carries the multipliers: a replan of the unchanged problem from it is
+    a primal-dual warm start that IPOPT accepts within a few iterations."""
     cold = plan_scenario(single_ball)
-    doc = single_ball.to_dict()
-    doc["objects"][0]["start"] = [0.0, 0.0875 + 0.005]
+    cold.save(tmp_path / "p.json")
+    loaded = load_plan(tmp_path / "p.json")
+    assert loaded.duals is not None and loaded.duals["x"].shape == (cold.duals["x"].size,)
+    guess = guess_from_plan(single_ball, loaded, cold.commands.shape[1])
+    assert guess.duals is not None
+    warm = plan_scenario(single_ball, guess=guess)
+    assert warm.status is Status.SOLVED and warm.solver.iterations <= 3
+    assert math.isclose(warm.cost, cold.cost, rel_tol=1e-6)
+    # without the multipliers the same primal start needs many more iterations
+    bare = plan_scenario(single_ball, guess=replace(guess, duals=None))
+    assert bare.solver.iterations > 3 * max(warm.solver.iterations, 1)
+
+
+def test_warm_start_after_moving_one_start(two_ball_swap):
+    cold = plan_scenario(two_ball_swap)
+    doc = two_ball_swap.to_dict()
+    doc["objects"][0]["start"][0] += 0.005
     moved = scenario_from_dict(doc)
     guess = guess_from_plan(moved, cold, cold.commands.shape[1])
     np.testing.assert_allclose(guess.states[0, 0, 0::2], moved.objects[0].start)

@@ -518,6 +518,17 @@ class FastProblem:
             lam_from="g",
         )
 
+    def row_labels(self, pairs: list[tuple[int, int]]) -> list[tuple[str, int, tuple[int, ...]]]:
+        """Label of every row of :meth:`functions`' ``g`` with collision rows for ``pairs``:
+        the stage rows stage by stage, then ``collision`` knot by knot, then ``goal``."""
+        n = self.layout.n
+        labels: list[tuple[str, int, tuple[int, ...]]] = [
+            (grp, k, (j,)) for k in range(n - 1) for grp, j in self.stage_labels
+        ]
+        labels.extend(("collision", k, tuple(pr)) for k in range(1, n) for pr in pairs)
+        labels.extend(("goal", n - 1, (j,)) for j in self.goal_rows)
+        return labels
+
     def functions(
         self,
         scenario: Scenario,
@@ -532,9 +543,7 @@ class FastProblem:
         n = lay.n
         stage = stage or self.stage_group
         n_dyn = stage.count * stage.kernel.n_rows
-        labels: list[tuple[str, int, tuple[int, ...]]] = [
-            (grp, k, (j,)) for k in range(n - 1) for grp, j in self.stage_labels
-        ]
+        labels = self.row_labels(pairs)
         lbg = [np.zeros(n_dyn)]
         ubg = [np.zeros(n_dyn)]
         groups = [stage]
@@ -545,7 +554,6 @@ class FastProblem:
             nc = (n - 1) * len(pairs)
             lbg.append(np.zeros(nc))
             ubg.append(np.full(nc, np.inf))
-            labels.extend(("collision", k, pr) for k in range(1, n) for pr in pairs)
             row += nc
         if self.goal_group is not None:
             gg = _Group(self.goal_group.kernel, self.goal_group.var_index, np.array([row]), "g")
@@ -553,7 +561,6 @@ class FastProblem:
             ng = len(self.goal_rows)
             lbg.append(np.full(ng, -np.inf))
             ubg.append(np.ones(ng))
-            labels.extend(("goal", n - 1, (j,)) for j in self.goal_rows)
             row += ng
         fns = _NLPFunctions(lay, groups, row, scenario.plan.time_weight)
         return fns, np.concatenate(lbg), np.concatenate(ubg), labels

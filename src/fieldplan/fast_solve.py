@@ -40,7 +40,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .fast import nearest_coils
+from .fast import FastProblem, nearest_coils
 from .initializers import InitialGuess, states_from_positions
 from .model import Model
 from .model.allocation import AllocationProblem, DaqpAllocator
@@ -323,12 +323,17 @@ def solve_fast(
         pairs = list(all_pairs)
     model = tr.model
     n_coils = settings.coils
-    local = (
-        0 < LOCAL_FACTOR * n_coils < model.actuators.count
-        and problem.local_coils_supported(scenario, model)
-    )
     lam_x: np.ndarray | None = None
     lam_g: dict[Any, float] = {}
+    duals = read_duals(problem, guess.duals) if from_plan else None
+    if duals is not None:  # the earlier plan's multipliers: a primal-dual warm start
+        lam_x, lam_g, old_pairs = duals
+        pairs = sorted(set(pairs) | set(old_pairs), key=all_pairs.index)
+    local = (
+        duals is None  # the multipliers are those of the exact model
+        and 0 < LOCAL_FACTOR * n_coils < model.actuators.count
+        and problem.local_coils_supported(scenario, model)
+    )
     iterations = 0
     status = "unknown"
     extra["coils"] = []
@@ -408,7 +413,69 @@ def solve_fast(
             continue
         if not new:
             break
+    solved = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    if lam_x is not None and not local and solved:
+        extra["_duals"] = record_duals(problem, lam_x, lam_g, pairs)
     return z, status, iterations, extra
+
+
+def record_duals(
+    problem: FastProblem,
+    lam_x: np.ndarray,
+    lam_g: dict[Any, float],
+    pairs: list[tuple[int, int]],
+) -> dict[str, Any]:
+    """The multipliers of a solve, for :attr:`fieldplan.plan.Plan.duals`.
+
+    ``x`` ``(n_z,)`` bound multipliers; ``stage`` ``(N-1, R)`` multipliers of the stage rows
+    (in the kernel's row order); ``pairs`` ``(P, 2)`` the constrained pairs and ``collision``
+    ``(N-1, P)`` their multipliers at knots ``1..N-1``; ``goal`` the disc-goal rows. All in
+    the NLP's scaling (:class:`~fieldplan.transcription.Scaling`).
+    """
+    n = problem.layout.n
+    keys = _row_keys(problem.row_labels(pairs))
+    values = np.array([lam_g.get(k, 0.0) for k in keys])
+    r = len(problem.stage_labels)
+    n_dyn = (n - 1) * r
+    n_col = (n - 1) * len(pairs)
+    return {
+        "method": "fast",
+        "x": np.asarray(lam_x, dtype=float),
+        "stage": values[:n_dyn].reshape(n - 1, r),
+        "pairs": np.array(pairs, dtype=np.int64).reshape(-1, 2),
+        "collision": values[n_dyn : n_dyn + n_col].reshape(n - 1, len(pairs)),
+        "goal": values[n_dyn + n_col :],
+    }
+
+
+def read_duals(
+    problem: FastProblem, duals: Any
+) -> tuple[np.ndarray, dict[Any, float], list[tuple[int, int]]] | None:
+    """``(lam_x, lam_g by row key, pairs)`` from a :func:`record_duals` record, or ``None``
+    when there is none or it does not fit this problem (other grid, objects or actuators)."""
+    if not duals or duals.get("method") != "fast":
+        return None
+    n = problem.layout.n
+    r = len(problem.stage_labels)
+    try:
+        lam_x = np.asarray(duals["x"], dtype=float).ravel()
+        stage = np.asarray(duals["stage"], dtype=float)
+        pairs = [(int(a), int(b)) for a, b in np.asarray(duals["pairs"]).reshape(-1, 2)]
+        coll = np.asarray(duals["collision"], dtype=float).reshape(n - 1, len(pairs))
+        goal = np.asarray(duals["goal"], dtype=float).ravel()
+    except (KeyError, TypeError, ValueError):
+        return None
+    if (
+        lam_x.shape != (problem.layout.blocks.total,)
+        or stage.shape != (n - 1, r)
+        or len(goal) != len(problem.goal_rows)
+        or any(not (0 <= a < problem.layout.m and 0 <= b < problem.layout.m and a != b)
+               for a, b in pairs)
+    ):
+        return None
+    keys = _row_keys(problem.row_labels(pairs))
+    values = np.concatenate([stage.ravel(), coll.ravel(), goal])
+    return lam_x, dict(zip(keys, values, strict=True)), pairs
 
 
 def plan_fast(

@@ -118,6 +118,10 @@ class Plan:
         The scenario as read (plain dict).
     init
         The initializer used.
+    duals
+        The solver's multipliers at the plan, in the NLP's scaling, for a primal-dual warm
+        start of a replan (``--warm``); ``None`` when the method does not record them (see
+        :func:`fieldplan.fast_solve.record_duals`). Arrays, read-only.
     """
 
     status: Status
@@ -133,12 +137,23 @@ class Plan:
     solver: SolverStats
     scenario: Mapping[str, Any]
     init: str = ""
+    duals: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         for name in ("times", "states", "forces", "commands", "actuators"):
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        if self.duals is not None:
+            frozen = {}
+            for key, value in self.duals.items():
+                if isinstance(value, str):
+                    frozen[key] = value
+                    continue
+                arr = np.array(value)
+                arr.setflags(write=False)
+                frozen[key] = arr
+            object.__setattr__(self, "duals", frozen)
 
     @property
     def n_objects(self) -> int:
@@ -212,6 +227,7 @@ class Plan:
                 "extra": dict(s.extra),
             },
             "scenario": dict(self.scenario),
+            **({} if self.duals is None else {"duals": _duals_doc(self.duals)}),
         }
 
     def save(self, path: str | Path) -> None:
@@ -247,6 +263,10 @@ class Plan:
     def save_csv(self, path: str | Path) -> None:
         """Write :meth:`reference_csv` to a file, atomically."""
         atomic_write_text(path, self.reference_csv())
+
+
+def _duals_doc(duals: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: (v if isinstance(v, str) else np.asarray(v).tolist()) for k, v in duals.items()}
 
 
 def _finite(obj: Any) -> Any:
@@ -308,6 +328,7 @@ def plan_from_dict(doc: Any, source: str = "<plan>") -> Plan:
             solver=stats,
             scenario=doc["scenario"],
             init=doc.get("init", ""),
+            duals=doc.get("duals") if isinstance(doc.get("duals"), dict) else None,
         )
     except KeyError as exc:
         raise InputError(source, str(exc.args[0]), "missing key") from None

@@ -261,6 +261,7 @@ def solve_transcription(
     )
     extra: dict[str, Any] = {"setup_time": setup, "method_build_time": tr.build_time}
     extra.update({k: v for k, v in tr.options.items() if not k.startswith("_")})
+    duals = method_extra.pop("_duals", None)
     extra.update(method_extra)
     if failed_eval:
         extra["error"] = failed_eval
@@ -289,6 +290,7 @@ def solve_transcription(
         ),
         scenario=scenario.to_dict(),
         init=guess.init,
+        duals=duals,
     )
 
 

@@ -7,8 +7,9 @@ forces and commands at zero, as Algorithm 1 does.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -45,6 +46,9 @@ class InitialGuess:
         Name of the initializer.
     time
         Wall time it took, s.
+    duals
+        Multipliers of an earlier solve of the same problem shape (a warm start from a plan,
+        :attr:`fieldplan.plan.Plan.duals`), or ``None``.
     """
 
     states: np.ndarray
@@ -53,6 +57,7 @@ class InitialGuess:
     horizon: float
     init: str
     time: float
+    duals: Mapping[str, Any] | None = None
 
 
 class LinearInitializer:

@@ -3,7 +3,9 @@
 For replanning after a small change of a start or a goal: the old positions are
 re-timed onto the new knot grid, and each object's path is bent linearly so that it starts
 at the new start and ends at the new goal (``p(s) + (1 - s) dstart + s dgoal``). The old
-commands are re-timed too, so the solver starts near the old optimum.
+commands are re-timed too, so the solver starts near the old optimum; on the same knot grid
+and horizon the old plan's multipliers (:attr:`~fieldplan.plan.Plan.duals`) go along, for a
+primal-dual warm start.
 """
 
 from __future__ import annotations
@@ -70,4 +72,6 @@ def guess_from_plan(scenario: Scenario, plan: Plan, n_actuators: int) -> Initial
         horizon=float(horizon),
         init=f"warm:{plan.init or 'plan'}",
         time=time.perf_counter() - t0,
+        # the multipliers describe the old knot grid and horizon only
+        duals=plan.duals if n == len(plan.times) and horizon == plan.horizon else None,
     )
