@@ -31,6 +31,8 @@ from typing import Any
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
+import numpy as np  # noqa: E402
+
 from fieldplan import problems  # noqa: E402
 from fieldplan.scenario import Scenario  # noqa: E402
 
@@ -46,7 +48,11 @@ CASES: dict[str, tuple[Callable[[], Scenario], str | None]] = {
     "m8-n401": (lambda: problems.rearrange8(sample_time=2.0 / 400), None),
     "m16": (lambda: problems.border_swap(16, grid=(12, 12), horizon=4.0), None),
     "m32": (lambda: problems.border_swap(32, grid=(16, 16), horizon=6.0), None),
+    # replanning: the m8 plan (not timed), then ball 0's start moved by 5 mm, from --warm
+    "m8-warm": (lambda: problems.rearrange8(), None),
 }
+#: Warm-start cases: the object whose start moves, and by how much (m).
+WARM_CASES = {"m8-warm": (0, (0.0, 0.005))}
 METHODS = ("fast", "baseline")
 
 
@@ -71,23 +77,31 @@ def _peak_memory() -> float:
 
 def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     """Build, initialize and solve one case with one method (in this process)."""
+    from fieldplan.initializers.warm import guess_from_plan
     from fieldplan.model import build_model
+    from fieldplan.scenario import scenario_from_dict
     from fieldplan.solve import make_guess, solve_transcription
     from fieldplan.transcription import build_transcription
     from fieldplan.verify import verify_plan
 
     s = case_scenario(name, init).with_plan(method=method)
+    earlier = None
+    if name in WARM_CASES:  # the earlier plan is not timed
+        model = build_model(s)
+        earlier = solve_transcription(build_transcription(s, model, method), make_guess(s, model))
+        j, shift = WARM_CASES[name]
+        doc = s.to_dict()
+        doc["objects"][j]["start"] = list(np.add(doc["objects"][j]["start"], shift))
+        s = scenario_from_dict(doc, name)
     t0 = time.perf_counter()
     c0 = time.process_time()
     model = build_model(s)
     tr = build_transcription(s, model, method)
-    guess = make_guess(s, model)
-    if method == "fast":
-        from fieldplan.fast_solve import plan_fast
-
-        plan = plan_fast(tr, guess)
+    if earlier is not None:
+        guess = guess_from_plan(s, earlier, model.actuators.count)
     else:
-        plan = solve_transcription(tr, guess)
+        guess = make_guess(s, model)
+    plan = solve_transcription(tr, guess)
     total = time.perf_counter() - t0
     cpu = time.process_time() - c0
     st = plan.solver
@@ -261,6 +275,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 rows.append({"case": c, "method": method, "init": sc.plan.init, "M": mm,
                              "N": sc.plan.n_knots,
                              "status": f"skipped (M > {args.skip_baseline_above})"})
+                continue
+            if method == "baseline" and c in WARM_CASES:
+                rows.append({"case": c, "method": method, "init": sc.plan.init, "M": mm,
+                             "N": sc.plan.n_knots,
+                             "status": "skipped (warm starts: the fast method only)"})
                 continue
             if method == "baseline" and c in reused:
                 row = dict(reused[c])

@@ -76,7 +76,8 @@ class FastSettings:
         Coil locality: first solve with each ball seeing only its ``coils`` nearest coils
         at each stage (chosen on the current iterate), then polish with every coil,
         warm-started, so that the plan solves the exact model. 0: every coil throughout.
-        Only used on grids of more than ``fast_solve.LOCAL_FACTOR * coils`` coils.
+        Only used on grids of more than ``fast_solve.LOCAL_FACTOR * coils`` coils and with
+        at least ``fast_solve.LOCAL_MIN_OBJECTS`` objects.
     """
 
     screen_pairs: bool = True

@@ -204,8 +204,12 @@ def _violation(
 #: an iteration takes 0.09 s against 0.18 s with every coil; the polish with every coil
 #: then takes 6-8 iterations (linear start: 9.0 s against 22.4 s in all; RRT start:
 #: 22.7 s against 34.9 s). With 9 or 12 coils an iteration is no cheaper and the polish
-#: longer.
+#: longer. Two balls (``swap_line(2)``, 8 x 8): 3.7 s against 6.0 s; four
+#: (``border_swap(4)``): 5.0 s against 8.9 s.
 LOCAL_FACTOR = 2
+#: ... and only with at least this many objects: one ball (``single_ball``) took 0.41 s
+#: with locality against 0.19 s without (the local kernel's per-stage overhead dominates).
+LOCAL_MIN_OBJECTS = 2
 
 #: IPOPT options of the warm-started rounds (after added pairs, or the exact-field polish).
 WARM_OPTIONS: dict[str, Any] = {
@@ -331,6 +335,7 @@ def solve_fast(
         pairs = sorted(set(pairs) | set(old_pairs), key=all_pairs.index)
     local = (
         duals is None  # the multipliers are those of the exact model
+        and scenario.n_objects >= LOCAL_MIN_OBJECTS
         and 0 < LOCAL_FACTOR * n_coils < model.actuators.count
         and problem.local_coils_supported(scenario, model)
     )
