@@ -237,3 +237,69 @@ def test_straighten_keeps_pairs_clear() -> None:
     assert length < np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2))
     # ball 0 still passes above ball 1
     assert np.all(out[n // 2, 0, 1] > out[n // 2, 1, 1])
+
+
+def test_retimed_paths_keep_the_paths_and_start_and_stop_at_rest() -> None:
+    """One time law for every object: the same geometric paths, the same end points, and
+    a standstill at both ends (the finite-difference speed of the first and last step is
+    second order in the step, against first order for Algorithm 1's constant speed)."""
+    from fieldplan.fast_solve import retime_paths
+
+    n = 101
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    starts = np.array([[0.0, 0.0], [0.1, 0.0]])
+    goals = np.array([[0.1, 0.1], [0.0, 0.1]])
+    lines = (1 - s) * starts[None] + s * goals[None]
+    out = retime_paths(lines)
+    np.testing.assert_allclose(out[[0, -1]], lines[[0, -1]], atol=1e-15)
+    # on the same straight segments, in the same order
+    frac = np.linalg.norm(out - starts[None], axis=2) / np.linalg.norm(goals - starts, axis=1)
+    np.testing.assert_allclose(out, (1 - frac[..., None]) * starts + frac[..., None] * goals,
+                               atol=1e-12)
+    assert np.all(np.diff(frac, axis=0) >= 0)
+    first_step = np.linalg.norm(out[1] - out[0], axis=1)
+    assert np.all(first_step < 0.05 * np.linalg.norm(lines[1] - lines[0], axis=1))
+
+
+def test_allocated_commands_produce_the_forces_the_states_need() -> None:
+    """Commands of the warm start: within the bounds, and where the forces are attainable
+    the model force of the commands equals ``m_e (v[n+1] - v[n]) / h`` closely."""
+    from fieldplan.fast_solve import allocated_commands, retime_paths
+
+    sc = scenario([[0.0, 0.0875], [0.175, 0.05]], [[0.175, 0.0875], [0.0, 0.05]], grid=8,
+                  horizon=2.0)
+    model = build_model(sc)
+    n, horizon = sc.plan.n_knots, float(sc.plan.horizon)
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    pos = retime_paths((1 - s) * sc.starts()[None] + s * sc.goals()[None])
+    states = states_from_positions(pos, horizon)
+    v = allocated_commands(model, states, horizon)
+    assert v.shape == (n - 1, model.actuators.count)
+    assert v.min() >= model.actuators.lower and v.max() <= model.actuators.upper
+    h = horizon / (n - 1)
+    me = model.effective_masses()[None, :, None]
+    need = me * (states[1:, :, 1::2] - states[:-1, :, 1::2]) / h
+    got = np.stack([
+        np.stack([model.field.force(j, pos[k, j], v[k]) for j in range(sc.n_objects)])
+        for k in range(n - 1)
+    ])
+    scale = np.max(np.abs(need))
+    assert np.median(np.abs(got - need)) < 1e-3 * scale
+    assert np.all(v.any(axis=1))  # the commands are no longer Algorithm 1's zeros
+
+
+def test_duals_of_another_problem_are_not_used() -> None:
+    """Multipliers recorded on one grid do not fit another: the warm start then runs
+    without them (and still solves)."""
+    from fieldplan.fast_solve import read_duals
+    from fieldplan.solve import plan_scenario
+
+    sc = scenario(*SINGLE)
+    plan = plan_scenario(sc)
+    assert plan.duals is not None
+    other = sc.with_plan(sample_time=sc.plan.sample_time * 2)
+    problem = build_fast(other, build_model(other)).options["_fast"]
+    assert read_duals(problem, plan.duals) is None
+    same = build_fast(sc, build_model(sc)).options["_fast"]
+    lam_x, lam_g, pairs = read_duals(same, plan.duals)
+    np.testing.assert_array_equal(lam_x, plan.duals["x"])
