@@ -152,7 +152,7 @@ def test_derivatives_against_casadi() -> None:
     s = scenario(*THREE, sample_time=0.1, hold="command")
     model = build_model(s)
     tr = build_fast(s, model)
-    fns = tr.options["_functions"]
+    fns, *_ = tr.options["_fast"].functions(s, tr.scaling, tr.pairs)
     rng = np.random.default_rng(0)
     z = rng.uniform(0.2, 0.8, tr.blocks.total)
     lam = rng.normal(size=len(tr.lbg))

@@ -375,6 +375,7 @@ class _NLPFunctions:
         groups: list[_Group],
         n_g: int,
         time_weight: float,
+        derivatives: bool = True,
     ) -> None:
         nz = layout.blocks.total
         z = ca.MX.sym("x", nz)
@@ -401,6 +402,8 @@ class _NLPFunctions:
             w = _gather(z, grp.var_index)
             q = ca.DM(grp.param.T) if grp.param is not None else ca.DM(0, grp.count)
             g_parts.append(ca.vec(_apply(k.value, grp.count, [w, q])))
+            if not derivatives:
+                continue
             rows_local = grp.row_offset[:, None] + np.arange(k.n_rows)[None, :]
             lam = _gather(lam_g, rows_local)
             if len(k.jac_rows):
@@ -413,12 +416,18 @@ class _NLPFunctions:
                 hc = grp.var_index[:, k.hess_cols].ravel()
                 h_rows.append(np.minimum(hr, hc))
                 h_cols.append(np.maximum(hr, hc))
+        g = ca.vertcat(*g_parts) if g_parts else ca.MX(0, 1)
+        self.z = z
+        self.f = f
+        self.g = g
+        self.derivatives = derivatives
+        if not derivatives:  # g only: for checking a point against the full problem
+            return
         # the cost's Hessian: 2 lam_f on the commands
         vi = np.arange(v_sl.start, v_sl.stop)
         h_vals.append(ca.repmat(2 * lam_f, len(vi), 1))
         h_rows.append(vi)
         h_cols.append(vi)
-        g = ca.vertcat(*g_parts) if g_parts else ca.MX(0, 1)
         jsp, js = _scatter_matrix(
             n_g, nz, np.concatenate(j_rows or [np.zeros(0, np.int64)]),
             np.concatenate(j_cols or [np.zeros(0, np.int64)]),
@@ -426,9 +435,6 @@ class _NLPFunctions:
         jac = ca.MX(jsp, ca.mtimes(js, ca.vertcat(*j_vals))) if j_vals else ca.MX(n_g, nz)
         hsp, hs = _scatter_matrix(nz, nz, np.concatenate(h_rows), np.concatenate(h_cols))
         hess = ca.MX(hsp, ca.mtimes(hs, ca.vertcat(*h_vals)))
-        self.z = z
-        self.f = f
-        self.g = g
         self.grad_f = ca.Function("nlp_grad_f", [z, p], [f, grad], ["x", "p"], ["f", "grad_f_x"])
         self.jac_g = ca.Function("nlp_jac_g", [z, p], [g, jac], ["x", "p"], ["g", "jac_g_x"])
         self.hess_lag = ca.Function(
@@ -441,6 +447,8 @@ class _NLPFunctions:
 
     def solver_options(self) -> dict[str, Any]:
         """The ``nlpsol`` options that hand these derivatives to the solver."""
+        if not self.derivatives:
+            raise ValueError("these functions were built without derivatives")
         return {"grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_lag}
 
 
@@ -536,10 +544,12 @@ class FastProblem:
         scaling: Scaling,
         pairs: list[tuple[int, int]],
         stage: _Group | None = None,
+        derivatives: bool = True,
     ) -> tuple[_NLPFunctions, np.ndarray, np.ndarray, list[tuple[str, int, tuple[int, ...]]]]:
         """The NLP with collision rows for ``pairs`` only: functions, ``lbg``, ``ubg``, labels.
 
-        ``stage`` replaces the dynamics rows (e.g. by :meth:`local_stage_group`)."""
+        ``stage`` replaces the dynamics rows (e.g. by :meth:`local_stage_group`);
+        ``derivatives=False`` builds ``f`` and ``g`` only."""
         lay = self.layout
         n = lay.n
         stage = stage or self.stage_group
@@ -563,7 +573,7 @@ class FastProblem:
             lbg.append(np.full(ng, -np.inf))
             ubg.append(np.ones(ng))
             row += ng
-        fns = _NLPFunctions(lay, groups, row, scenario.plan.time_weight)
+        fns = _NLPFunctions(lay, groups, row, scenario.plan.time_weight, derivatives)
         return fns, np.concatenate(lbg), np.concatenate(ubg), labels
 
 
@@ -587,7 +597,8 @@ def build_fast(
     Returns
     -------
     Transcription
-        ``nlp`` holds the full problem (every pair) so that ``violation`` checks it all;
+        ``nlp`` holds the full problem (every pair, ``f`` and ``g`` only) so that
+        ``violation`` checks it all;
         ``options["_fast"]`` holds the :class:`FastProblem` that :func:`solve_fast` uses,
         and ``solve`` is bound to :func:`solve_fast`.
     """
@@ -624,7 +635,9 @@ def build_fast(
         _collision_kernels={},
     )
     pairs = pair_indices(m)
-    fns, lbg, ubg, labels = problem.functions(scenario, scaling, pairs)
+    # every pair, g only (the solver builds its own rounds' derivatives): measured on 16 balls,
+    # assembling the derivatives of this all-pairs problem took 3.0 s of a 3.7 s build
+    fns, lbg, ubg, labels = problem.functions(scenario, scaling, pairs, derivatives=False)
     lbx, ubx = _variable_bounds(scenario, model, scaling, blocks, n)
     tr = Transcription(
         scenario=scenario,
