@@ -163,7 +163,11 @@ def test_run_file_round_trip(tmp_path) -> None:
     assert np.shape(doc["measured"]) == (n, m, 2) and np.shape(doc["commands"]) == (n - 1, a)
     assert len(doc["nrmse"]) == m and doc["workspace_size"] == 0.2
     assert doc["settings"]["plant"]["mismatch"]["c"] == 0.1 and doc["settings"]["seed"] == 11
-    assert TrackSettings.from_dict({k: v for k, v in doc["settings"].items() if k != "seed"}) == s
+    # the settings used, defaults resolved: the observer's design noise of a 0.2 m workspace
+    assert doc["settings"]["controller"]["observer_noise"] == pytest.approx(2e-4)
+    used = replace(s, controller=replace(s.controller, observer_noise=2e-4))
+    recorded = {k: v for k, v in doc["settings"].items() if k != "seed"}
+    assert TrackSettings.from_dict(recorded) == used
     back = load_run(path)
     np.testing.assert_array_equal(back.actual, run.actual)
     np.testing.assert_array_equal(back.commands, run.commands)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -79,6 +80,11 @@ class Tracker:
             )
         self.sample_time = plan.sample_time
         c = self.settings.controller
+        if c.observer_noise is None:  # the default design noise, made explicit for the record
+            plat = self.scenario.platform
+            size = float(np.max(np.subtract(plat.workspace_upper, plat.workspace_lower)))
+            c = replace(c, observer_noise=1e-3 * size)  # 0.2 mm on Magman's 0.2 m
+            self.settings = replace(self.settings, controller=c)
         self.gains = np.stack(
             [body_gain(b, self.sample_time, c.q, c.r, c.lqr_input) for b in self.model.bodies]
         )
@@ -162,9 +168,7 @@ class Tracker:
         ref_est = VelocityFilter(t_filter, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2])
         observer = None
         if ctrl.disturbance_observer and ctrl.mode == "feedback":
-            plat = self.scenario.platform
-            size = float(np.max(np.subtract(plat.workspace_upper, plat.workspace_lower)))
-            noise = ctrl.observer_noise or 1e-3 * size  # 0.2 mm on Magman's 0.2 m
+            noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in __init__
             rate = ctrl.observer_rate * self.problem.force_scale
             observer = DisturbanceObserver(self.model.bodies, self.sample_time, first, noise, rate)
         d_hat = np.zeros((m, dim))
@@ -290,7 +294,7 @@ def track(
         contacts=tuple(platform.contacts),
         min_clearance=platform.min_clearance,
         wall_hits=platform.wall_hits,
-        settings=_settings_dict(settings, seed),
+        settings=_settings_dict(tracker.settings, seed),
         obstacle_contacts=tuple(platform.obstacle_contacts),
         min_obstacle_clearance=platform.min_obstacle_clearance,
     )
