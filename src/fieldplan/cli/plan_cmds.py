@@ -44,7 +44,8 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--warm",
         metavar="OLD_PLAN.json",
-        help="start from an earlier plan (re-timed and bent to the new starts/goals)",
+        help="start from an earlier plan (re-timed and bent to the new starts/goals; on the "
+        "same grid and horizon with its multipliers)",
     )
     p.add_argument(
         "--no-retry", action="store_true", help="do not retry a failed solve with other strategies"
