@@ -12,8 +12,11 @@
    and stops at rest) and the commands set to the bounded least-squares allocation of the
    forces the re-timed paths need (``FastSettings.allocate``, :func:`allocated_commands`),
    instead of Algorithm 1's zeros. Measured on ``examples/rearrange8.toml`` (RRT start,
-   one thread): 287 IPOPT iterations and cost 7.51 from the bent guess with zero commands,
-   179 and 6.35 re-timed, 92 and 5.93 re-timed and allocated.
+   one thread, every coil): 287 IPOPT iterations and cost 7.51 from the bent guess with
+   zero commands, 174 and 5.76 from the bent, re-timed and allocated one (linear start:
+   122 and 6.36 against 65 and 6.34, so it is not a gain everywhere; over six problems,
+   the two starts of this example, ``swap_line(4)``, ``ring(6)`` from both starts and
+   ``border_swap(4)``, it cut the iterations in four and the cost in four, by up to 55 %).
 2. **Pair screening.** Only pairs that come within ``screen_distance`` pitches of contact
    in the current iterate get collision rows; the solution is checked against every pair
    and the solve repeated, warm-started, with the violated pairs added, until no pair is
@@ -170,7 +173,7 @@ def allocated_commands(model: Model, states: np.ndarray, horizon: float) -> np.n
     commands are the bounded least-squares allocation of those forces for all objects at
     once at the stage's positions (:class:`fieldplan.model.allocation.DaqpAllocator`).
     """
-    n, m, dd = states.shape
+    n, m = states.shape[:2]
     h = horizon / (n - 1)
     pos = states[:, :, 0::2]
     vel = states[:, :, 1::2]
