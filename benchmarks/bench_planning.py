@@ -208,6 +208,11 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, command: str) -> None:
     for r in rows:
         lines.append("| " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
+    plot_rows(rows, out / "time.png")
+
+
+def plot_rows(rows: list[dict[str, Any]], path: Path) -> None:
+    """Log-log total time against M and against N (eight balls) of benchmark rows."""
     try:
         from matplotlib.figure import Figure
     except ImportError:
@@ -232,7 +237,22 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, command: str) -> None:
         if ax.get_lines():
             ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "time.png", dpi=120)
+    fig.savefig(path, dpi=120)
+
+
+def rows_from_csv(paths: list[Path]) -> list[dict[str, Any]]:
+    """The rows of earlier ``results.csv`` files (the numbers the plot needs parsed)."""
+    rows: list[dict[str, Any]] = []
+    for path in paths:
+        with open(path, newline="") as fh:
+            for r in csv.DictReader(fh):
+                row: dict[str, Any] = dict(r)
+                if not r.get("total_s"):
+                    continue
+                row["M"], row["N"] = int(float(r["M"])), int(float(r["N"]))
+                row["total_s"] = float(r["total_s"])
+                rows.append(row)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
@@ -249,8 +269,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--baseline-from", type=Path, default=None, metavar="CSV",
                     help="take the baseline rows from an earlier results.csv instead of "
                     "running them (marked in the status column)")
+    ap.add_argument("--plot-from", type=Path, nargs="+", default=None, metavar="CSV",
+                    help="only draw time.png (into --out) from earlier results.csv files")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.plot_from:
+        plot_rows(rows_from_csv(args.plot_from), (args.out or Path(".")) / "time.png")
+        return []
     if args.worker:
         name, method, init = json.loads(args.worker)
         print(json.dumps(run_one(name, method, init)), flush=True)
