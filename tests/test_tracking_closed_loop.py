@@ -97,6 +97,16 @@ def test_disturbance_observer_removes_the_lag_of_unmodelled_damping() -> None:
     assert with_obs.final_error.mean() < 0.5 * without.final_error.mean()
 
 
+def test_default_filter_time_follows_the_sample_time() -> None:
+    """The velocity filter's default is 5 Ts: valid for a coarse plan too (a fixed 0.05 s
+    is not for Ts = 0.1 s), and recorded in the run file's settings."""
+    fine = track(plan_of("single"))
+    assert fine.settings["controller"]["filter_time"] == pytest.approx(0.05)
+    coarse = track(synthetic_plan(demo_scenario("single", horizon=2.0, sample_time=0.1)))
+    assert coarse.settings["controller"]["filter_time"] == pytest.approx(0.5)
+    assert coarse.n_contacts == 0 and np.isfinite(coarse.nrmse).all()
+
+
 def test_delay_compensation_pays_with_a_delayed_camera() -> None:
     plan = plan_of("single")
     plant = PlantSettings(delay=1)
@@ -163,9 +173,9 @@ def test_run_file_round_trip(tmp_path) -> None:
     assert np.shape(doc["measured"]) == (n, m, 2) and np.shape(doc["commands"]) == (n - 1, a)
     assert len(doc["nrmse"]) == m and doc["workspace_size"] == 0.2
     assert doc["settings"]["plant"]["mismatch"]["c"] == 0.1 and doc["settings"]["seed"] == 11
-    # the settings used, defaults resolved: the observer's design noise of a 0.2 m workspace
+    # the settings used, defaults resolved: 5 Ts, the observer's noise of a 0.2 m workspace
     assert doc["settings"]["controller"]["observer_noise"] == pytest.approx(2e-4)
-    used = replace(s, controller=replace(s.controller, observer_noise=2e-4))
+    used = replace(s, controller=replace(s.controller, filter_time=0.05, observer_noise=2e-4))
     recorded = {k: v for k, v in doc["settings"].items() if k != "seed"}
     assert TrackSettings.from_dict(recorded) == used
     back = load_run(path)

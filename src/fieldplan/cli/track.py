@@ -143,9 +143,9 @@ def register(subparsers: Any) -> None:
     g.add_argument(
         "--filter-time",
         type=float,
-        default=ControllerSettings.filter_time,
+        default=None,
         metavar="T",
-        help=f"velocity filter time constant, s (default {ControllerSettings.filter_time:g})",
+        help="velocity filter time constant, s (default 5 Ts: 0.05 s at Ts = 0.01 s)",
     )
     g.add_argument(
         "--delay-compensation",

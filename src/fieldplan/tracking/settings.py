@@ -205,7 +205,9 @@ class ControllerSettings:
         :mod:`fieldplan.tracking.lqr` for the measurements behind the default.
     filter_time
         Time constant ``T`` of the velocity filter (eq. 27), s; must exceed ``Ts / 2``.
-        Default 0.05 s = 5 Ts, see :class:`fieldplan.tracking.estimator.VelocityFilter`.
+        ``None`` (default): ``5 Ts``, 0.05 s at the paper's ``Ts = 0.01 s`` (a fixed 0.05 s
+        would be invalid for plans with ``Ts >= 0.1 s``); see
+        :class:`fieldplan.tracking.estimator.VelocityFilter`.
     mode
         ``"feedback"`` (eq. 29), ``"feedforward"`` (eq. 29 with ``K = 0``: the planned force
         allocated at the measured position) or ``"open_loop"`` (the plan's commands as they are).
@@ -244,7 +246,7 @@ class ControllerSettings:
     q: tuple[float, float] = (2.0, 3.0)
     r: float = 2.0
     lqr_input: str = "force"
-    filter_time: float = 0.05
+    filter_time: float | None = None
     mode: str = "feedback"
     gain_position: str = "midpoint"
     filter_reference: bool = True
@@ -268,7 +270,7 @@ class ControllerSettings:
         _choice("lqr_input", self.lqr_input, ("acceleration", "force"))
         _choice("mode", self.mode, ("feedback", "feedforward", "open_loop"))
         _choice("gain_position", self.gain_position, ("midpoint", "measured"))
-        if not self.filter_time > 0:
+        if self.filter_time is not None and not self.filter_time > 0:
             raise ValueError(f"filter_time must be positive, got {self.filter_time!r}")
         d = self.delay_compensation
         if isinstance(d, bool) or not isinstance(d, int) or d < 0:

@@ -80,11 +80,14 @@ class Tracker:
             )
         self.sample_time = plan.sample_time
         c = self.settings.controller
-        if c.observer_noise is None:  # the default design noise, made explicit for the record
+        # defaults that depend on the plan, made explicit for the run file's record
+        if c.filter_time is None:
+            c = replace(c, filter_time=5 * self.sample_time)  # 0.05 s at Ts = 0.01 s
+        if c.observer_noise is None:
             plat = self.scenario.platform
             size = float(np.max(np.subtract(plat.workspace_upper, plat.workspace_lower)))
             c = replace(c, observer_noise=1e-3 * size)  # 0.2 mm on Magman's 0.2 m
-            self.settings = replace(self.settings, controller=c)
+        self.settings = replace(self.settings, controller=c)
         self.gains = np.stack(
             [body_gain(b, self.sample_time, c.q, c.r, c.lqr_input) for b in self.model.bodies]
         )
@@ -161,7 +164,7 @@ class Tracker:
         # only bodies with a velocity state use the velocity estimate; with overdamped bodies
         # alone the filter's output is never used, and any sample time will do
         massive = any(getattr(b, "kind", "") != "overdamped" for b in self.model.bodies)
-        t_filter = ctrl.filter_time if massive else self.sample_time
+        t_filter = float(ctrl.filter_time) if massive else self.sample_time  # type: ignore[arg-type]
         est = VelocityFilter(t_filter, self.sample_time, first, velocities=ref[0][:, 1::2])
         d = ctrl.delay_compensation
         ref_pos = ref[..., 0::2]
