@@ -360,8 +360,8 @@ def _scatter_matrix(
     n_rows: int, n_cols: int, rows: np.ndarray, cols: np.ndarray
 ) -> tuple[ca.Sparsity, ca.DM]:
     """Sparsity of the global matrix and the 0/1 matrix summing local into global nonzeros."""
-    sp, mapping = ca.Sparsity.triplet(n_rows, n_cols, rows.tolist(), cols.tolist(), True)
-    mapping = np.asarray(mapping, dtype=np.int64)
+    sp, triplet_map = ca.Sparsity.triplet(n_rows, n_cols, rows.tolist(), cols.tolist(), True)
+    mapping = np.asarray(triplet_map, dtype=np.int64)
     s = ca.Sparsity.triplet(sp.nnz(), len(mapping), mapping.tolist(), list(range(len(mapping))))
     return sp, ca.DM(s, 1.0)
 

@@ -323,7 +323,7 @@ def _swap(rng: np.random.Generator, radii: np.ndarray, lo: np.ndarray, hi: np.nd
             c = rng.uniform(blo, bhi)
             a = rng.uniform(0.0, math.pi)
         else:
-            c = (blo + bhi) / 2
+            c = np.asarray((blo + bhi) / 2, dtype=float)
             a = math.atan2(bhi[1] - blo[1], bhi[0] - blo[0])
         d = np.array([math.cos(a), math.sin(a)])
         t0, t1 = _chord(c, d, blo, bhi)
@@ -339,8 +339,8 @@ def _swap(rng: np.random.Generator, radii: np.ndarray, lo: np.ndarray, hi: np.nd
         return p[:1], p[1:]
     step = rng.uniform(spacing, (t1 - t0) / (m - 1))
     first = rng.uniform(t0, t1 - (m - 1) * step)
-    t = first + step * np.arange(m)
-    p = c[None, :] + t[:, None] * d[None, :]
+    ts = first + step * np.arange(m)
+    p = c[None, :] + ts[:, None] * d[None, :]
     return p, p[::-1].copy()
 
 

@@ -145,7 +145,7 @@ class Plan:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         if self.duals is not None:
-            frozen = {}
+            frozen: dict[str, Any] = {}
             for key, value in self.duals.items():
                 if isinstance(value, str):
                     frozen[key] = value

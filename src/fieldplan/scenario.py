@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
+from dataclasses import field as dataclass_field  # "field" is also a Scenario attribute
 from pathlib import Path
 from typing import Any
 
@@ -109,7 +110,7 @@ class FieldSpec:
     model: str
     c: float
     b: float
-    params: Mapping[str, Any] = field(default_factory=dict, compare=True)
+    params: Mapping[str, Any] = dataclass_field(default_factory=dict, compare=True)
 
 
 @dataclass(frozen=True)
@@ -151,7 +152,7 @@ class ObjectSpec:
     rolling: bool = True
     body: str = "rolling"
     drag: float = 0.0
-    field: Mapping[str, Any] = field(default_factory=dict)
+    field: Mapping[str, Any] = dataclass_field(default_factory=dict)
 
     @property
     def effective_mass(self) -> float:
@@ -254,7 +255,7 @@ class Scenario:
     objects: tuple[ObjectSpec, ...]
     plan: PlanSettings
     source: str = "<scenario>"
-    raw: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    raw: Mapping[str, Any] = dataclass_field(default_factory=dict, compare=False, repr=False)
     obstacles: tuple[Obstacle, ...] = ()
 
     @property

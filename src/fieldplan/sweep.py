@@ -669,7 +669,7 @@ def _run_dask(jobs: Sequence[Job], settings: SweepSettings, rec: _Recorder) -> N
                 job = queue.popleft()
                 fut = client.submit(plan_job, job, pure=False,
                                     key=f"fieldplan-{job.name}-{uuid.uuid4().hex[:8]}")
-                running[fut.key] = (fut, job)
+                running[str(fut.key)] = (fut, job)
                 pending.add(fut)
 
         try:

@@ -8,6 +8,7 @@ NLP cannot hide itself. Each check has a named tolerance.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -255,15 +256,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
             model_forces[k, j] = field_force(j, pos[k, j], v[k])
     for k in range(n - 1):
         for j, o in enumerate(s.objects):
-            if plan.hold == "force":
-
-                def force_of(st, f=u[k, j]):  # type: ignore[no-untyped-def]
-                    return f
-            else:
-
-                def force_of(st, j=j, k=k):  # type: ignore[no-untyped-def]
-                    return field_force(j, st[0::2], v[k])
-
+            force_of = _force_law(plan.hold, u[k, j], field_force, j, v[k])
             nxt = _step(x[k, j], force_of, h, plan.integrator, me[j])
             ep = float(np.max(np.abs(nxt[0::2] - x[k + 1, j, 0::2])))
             ev = float(np.max(np.abs(nxt[1::2] - x[k + 1, j, 1::2])))
@@ -292,7 +285,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
 
     # --- force consistency (u[n] = F(x[n], v[n]))
     ferr = np.max(np.abs(u - model_forces), axis=2) / peak_a[None, :]
-    k, j = np.unravel_index(int(np.argmax(ferr)), ferr.shape)
+    k, j = map(int, np.unravel_index(int(np.argmax(ferr)), ferr.shape))
     checks.append(
         Check(
             "force consistency",
@@ -310,7 +303,7 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     out_lo = (lo[None, None, :] + r[None, :, None]) - pos
     out_hi = pos - (hi[None, None, :] - r[None, :, None])
     viol = np.maximum(out_lo, out_hi).max(axis=2)
-    k, j = np.unravel_index(int(np.argmax(viol)), viol.shape)
+    k, j = map(int, np.unravel_index(int(np.argmax(viol)), viol.shape))
     wv = max(float(viol[k, j]), 0.0)
     checks.append(
         Check(
@@ -427,6 +420,16 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     return Verdict(tuple(checks))
 
 
+def _force_law(
+    hold: str, force: np.ndarray, field_force: Any, j: int, command: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The force on object ``j`` as a function of its state over one step: the plan's
+    ``force`` held (``hold = "force"``), or the field at the state under ``command``."""
+    if hold == "force":
+        return lambda _state: force
+    return lambda state: field_force(j, state[0::2], command)
+
+
 def _fine_positions(
     plan: Plan, s: Scenario, field_force: Any, me: list[_Dyn], h: float
 ) -> np.ndarray:
@@ -440,15 +443,8 @@ def _fine_positions(
             st = plan.states[k, j].copy()
             for q in range(SUBSTEPS):
                 out[k * SUBSTEPS + q, j] = st[0::2]
-                if plan.hold == "force":
-
-                    def force_of(_st, f=plan.forces[k, j]):  # type: ignore[no-untyped-def]
-                        return f
-                else:
-
-                    def force_of(_st, k=k, j=j):  # type: ignore[no-untyped-def]
-                        return field_force(j, _st[0::2], plan.commands[k])
-
+                force_of = _force_law(plan.hold, plan.forces[k, j], field_force, j,
+                                      plan.commands[k])
                 st = _step(st, force_of, dt, "rk4", me[j])
         out[-1, j] = plan.states[-1, j, 0::2]
     return out

@@ -41,8 +41,11 @@ class Body(Protocol):
         ``"point"``, ``"drag"``, ``"overdamped"`` or a plugin's name.
     """
 
-    dim: int
-    kind: str
+    @property
+    def dim(self) -> int: ...
+
+    @property
+    def kind(self) -> str: ...
 
     def derivative(self, state: Any, force: Any) -> Any:
         """State derivative ``(2D,)`` of a state ``(2D,)`` under a force ``(D,)``."""

@@ -187,7 +187,7 @@ BUILTIN_FIELDS = {
 }
 
 
-def field_class(model: str, path: str | None = None) -> type:
+def field_class(model: str, path: str | None = None) -> Any:
     """The class of a field model: a built-in name or ``"package.module:ClassName"``.
 
     ``path`` is a folder searched first for a plugin's module (a scenario's ``[field]

@@ -61,12 +61,17 @@ def object_colors(m: int) -> list[tuple[float, float, float, float]]:
         return []
     if m <= 10:
         cmap = matplotlib.colormaps["tab10"]
-        return [tuple(cmap(k)) for k in range(m)]
+        return [_rgba(cmap(k)) for k in range(m)]
     if m <= 20:
         cmap = matplotlib.colormaps["tab20"]
-        return [tuple(cmap(k)) for k in range(m)]
+        return [_rgba(cmap(k)) for k in range(m)]
     cmap = matplotlib.colormaps["hsv"]
-    return [tuple(cmap(k / m)) for k in range(m)]
+    return [_rgba(cmap(k / m)) for k in range(m)]
+
+
+def _rgba(c: Any) -> tuple[float, float, float, float]:
+    r, g, b, a = (float(v) for v in c)
+    return (r, g, b, a)
 
 
 def lighten(color: Any, amount: float = 0.6) -> tuple[float, float, float, float]:
@@ -362,11 +367,11 @@ def draw_obstacles(ax: Any, obstacles: Any) -> list[Any]:
 
     artists = []
     for ob in obstacles or []:
-        style = {"facecolor": "0.35", "edgecolor": "black", "alpha": 0.55, "hatch": "//",
-                 "zorder": 3, "lw": 1.0}
+        style: dict[str, Any] = {"facecolor": "0.35", "edgecolor": "black", "alpha": 0.55,
+                                 "hatch": "//", "zorder": 3, "lw": 1.0}
         if ob.get("shape") in ("disc", "sphere"):
             c = ob["center"]
-            patch = Circle((c[0], c[1]), ob["radius"], **style)
+            patch: Any = Circle((c[0], c[1]), ob["radius"], **style)
         else:
             lo, hi = ob["lower"], ob["upper"]
             patch = Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], **style)

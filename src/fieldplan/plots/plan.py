@@ -285,7 +285,7 @@ def plot_paths(plan: Plan, ax: Axes | None = None) -> Axes:
                   "edgecolor": "none"},
         )
 
-    handles = [
+    handles: list[Any] = [
         Line2D([], [], color="0.35", linewidth=1.8, label="planned path"),
         Line2D(
             [], [], linestyle="none", marker="o", markersize=9, markerfacecolor="0.8",
@@ -479,7 +479,8 @@ def plot_command_heatmap(plan: Plan, ax: Axes | None = None) -> Axes:
     ax.set_xlabel("t [s]")
     ax.set_ylabel("actuator index  (i, j)")
     ax.set_title("coil commands", fontsize=10)
-    cbar = ax.get_figure(root=False).colorbar(mesh, ax=ax, pad=0.02)
+    owner: Any = ax.get_figure(root=False)
+    cbar = owner.colorbar(mesh, ax=ax, pad=0.02)
     cbar.set_label(f"command  [{lo:g}, {hi:g}]")
     return ax
 
@@ -506,8 +507,10 @@ def plot_plan(plan: Plan, path: str | Path | None = None) -> Figure:
     """
     chosen = _choose_objects(plan, None, MAX_SUMMARY_OBJECTS)
     fig = Figure(figsize=(15.0, 11.0), layout="constrained")
-    top, bottom = fig.subfigures(2, 1, height_ratios=[2.3, 1.0])
-    left, right = top.subfigures(1, 2, width_ratios=[1.0, 1.15])
+    rows: Any = fig.subfigures(2, 1, height_ratios=[2.3, 1.0])
+    top, bottom = rows
+    cols: Any = top.subfigures(1, 2, width_ratios=[1.0, 1.15])
+    left, right = cols
     plot_paths(plan, left.add_subplot())
     plot_command_heatmap(plan, right.add_subplot())
     colors = object_colors(plan.n_objects)

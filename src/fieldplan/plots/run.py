@@ -231,7 +231,7 @@ def animate_run(
     fig.canvas.draw()  # lay the figure out once, then keep that layout for every frame
     fig.set_layout_engine("none")
     anim = animation.FuncAnimation(fig, update, frames=frames, blit=False)
-    fps_out = 1.0 / (step * ts)
+    fps_out: Any = 1.0 / (step * ts)  # matplotlib takes a float, its stubs say int
     if suffix == ".gif":
         writer: Any = animation.PillowWriter(fps=fps_out)
     else:

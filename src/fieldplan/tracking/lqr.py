@@ -48,6 +48,8 @@ at ``Ts`` and weighted with the same ``Q`` blocks and ``R``:
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.linalg
 
@@ -135,7 +137,7 @@ def tracking_gain(
 
 
 def body_model(
-    body: object, sample_time: float, per_unit: bool = False
+    body: Any, sample_time: float, per_unit: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold ``(A, B)`` of one body's dynamics at ``Ts`` on the full interleaved
     state ``(2D,)`` under a force ``(D,)`` (an overdamped body's velocity rows are zero).
@@ -166,7 +168,7 @@ def body_model(
 
 
 def body_gain(
-    body: object,
+    body: Any,
     sample_time: float,
     q: tuple[float, float] = (2.0, 3.0),
     r: float = 2.0,

@@ -381,8 +381,7 @@ class SimulatedPlatform:
             gap = np.asarray(ob.distance(s[:, 0::2]), dtype=float) - self.radii
             self.min_obstacle_clearance = min(self.min_obstacle_clearance, float(gap.min()))
             inside = gap < 0
-            for j in np.nonzero(inside)[0]:
-                j = int(j)
+            for j in (int(i_) for i_ in np.nonzero(inside)[0]):
                 n = _normal(ob, s[j, 0::2])
                 s[j, 0::2] = np.clip(s[j, 0::2] - gap[j] * n, self.lower[j], self.upper[j])
                 vel = self.velocities()[j]

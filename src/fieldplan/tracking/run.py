@@ -137,7 +137,10 @@ class Ensemble:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Ensemble:
-        return cls(**{k: (v if k == "failed" else np.array(v, dtype=float)) for k, v in d.items()})
+        args: dict[str, Any] = {
+            k: (v if k == "failed" else np.array(v, dtype=float)) for k, v in d.items()
+        }
+        return cls(**args)
 
 
 @dataclass(frozen=True)
