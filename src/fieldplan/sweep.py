@@ -675,7 +675,7 @@ def _run_dask(jobs: Sequence[Job], settings: SweepSettings, rec: _Recorder) -> N
         try:
             submit()
             for fut in pending:
-                _, job = running.pop(fut.key)
+                _, job = running.pop(str(fut.key))
                 try:
                     row, plan = fut.result()
                 except Exception as exc:  # the task failed on the cluster, or its worker died
