@@ -47,6 +47,7 @@ from .fast import FastProblem, nearest_coils
 from .initializers import InitialGuess, states_from_positions
 from .model import Model
 from .model.allocation import AllocationProblem, DaqpAllocator
+from .model.fields import stacked_gains
 from .notation import pair_indices
 from .scenario import Scenario
 from .solve import IterationCallback
@@ -173,18 +174,16 @@ def allocated_commands(model: Model, states: np.ndarray, horizon: float) -> np.n
     commands are the bounded least-squares allocation of those forces for all objects at
     once at the stage's positions (:class:`fieldplan.model.allocation.DaqpAllocator`).
     """
-    n, m = states.shape[:2]
+    n = states.shape[0]
     h = horizon / (n - 1)
     pos = states[:, :, 0::2]
     vel = states[:, :, 1::2]
     me = np.array([b.effective_mass for b in model.bodies])
     forces = me[None, :, None] * (vel[1:] - vel[:-1]) / h  # (N-1, M, D)
     allocator = DaqpAllocator(AllocationProblem.for_model(model))
-    field_ = model.field
     out = np.zeros((n - 1, model.actuators.count))
     for k in range(n - 1):
-        gains = np.stack([field_.gains(j, pos[k, j]) for j in range(m)])  # (M, A, D)
-        out[k] = allocator.solve(gains, forces[k])
+        out[k] = allocator.solve(stacked_gains(model.field, pos[k]), forces[k])
     return out
 
 

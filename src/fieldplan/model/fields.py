@@ -187,6 +187,15 @@ BUILTIN_FIELDS = {
 }
 
 
+def stacked_gains(field: Any, positions: np.ndarray) -> np.ndarray:
+    """``(M, A, D)`` gain matrices ``G_j`` (eq. 21) of a field linear in the command at
+    ``positions (M, D)``: the field's vectorized ``all_gains`` when it has one, else
+    ``gains`` object by object."""
+    if hasattr(field, "all_gains"):
+        return np.asarray(field.all_gains(positions))
+    return np.stack([field.gains(j, p) for j, p in enumerate(positions)])
+
+
 def field_class(model: str, path: str | None = None) -> Any:
     """The class of a field model: a built-in name or ``"package.module:ClassName"``.
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..model import build_model, discrete_step
+from ..model.fields import stacked_gains
 from ..notation import interleave
 from ..plan import Plan, SolverStats, Status
 from ..scenario import Scenario, scenario_from_dict
@@ -134,10 +135,7 @@ def synthetic_plan(scenario: Scenario, gains: tuple[float, float] = (400.0, 40.0
             else:
                 want[j] = me[j] * a_des[j]
         if lin is None:
-            if hasattr(field, "all_gains"):
-                g = field.all_gains(p[k])
-            else:
-                g = np.stack([field.gains(j, p[k, j]) for j in range(m)])
+            g = stacked_gains(field, p[k])
             cmd = allocator.solve(g, want)
             f = np.einsum("mad,a->md", g, cmd)
         else:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..model import Model, build_model
+from ..model.fields import stacked_gains
 from ..plan import Plan
 from ..scenario import Scenario, scenario_from_dict
 from .allocation import (
@@ -83,10 +84,8 @@ class Tracker:
         # defaults that depend on the plan, made explicit for the run file's record
         if c.filter_time is None:
             c = replace(c, filter_time=5 * self.sample_time)  # 0.05 s at Ts = 0.01 s
-        if c.observer_noise is None:
-            plat = self.scenario.platform
-            size = float(np.max(np.subtract(plat.workspace_upper, plat.workspace_lower)))
-            c = replace(c, observer_noise=1e-3 * size)  # 0.2 mm on Magman's 0.2 m
+        if c.observer_noise is None:  # 0.2 mm on Magman's 0.2 m
+            c = replace(c, observer_noise=1e-3 * self.scenario.platform.size)
         self.settings = replace(self.settings, controller=c)
         self.gains = np.stack(
             [body_gain(b, self.sample_time, c.q, c.r, c.lqr_input) for b in self.model.bodies]
@@ -111,26 +110,26 @@ class Tracker:
 
     def field_gains(self, positions: np.ndarray) -> np.ndarray:
         """``(M, A, D)`` gains ``G_j`` of a linear field at ``positions (M, D)``."""
-        field = self.model.field
-        if hasattr(field, "all_gains"):
-            return field.all_gains(positions)
-        return np.stack([field.gains(j, p) for j, p in enumerate(positions)])
+        return stacked_gains(self.model.field, positions)
 
-    def _predict(self, x_hat: np.ndarray, achieved: np.ndarray, k: int, d: int) -> np.ndarray:
+    def _predict(
+        self, x_hat: np.ndarray, achieved: np.ndarray, k: int, d: int, extra: np.ndarray
+    ) -> np.ndarray:
         """Move the estimate of the camera's time ``k - d`` forward to ``k`` with each body's
         discrete model (the double integrator of a point mass) under the forces the
-        controller itself commanded in between."""
+        controller itself commanded in between, plus ``extra (M, D)`` (the observer's
+        estimate of the unmodelled force)."""
         ts = self.sample_time
         me = self.model.effective_masses()[:, None]
         x = x_hat.copy()
         point = self._point
         for i in range(k - d, k):
             if np.all(point):
-                a = achieved[i] / me if i >= 0 else 0.0
+                a = (achieved[i] + extra) / me if i >= 0 else 0.0
                 x[:, 0::2] += ts * x[:, 1::2] + 0.5 * ts * ts * a
                 x[:, 1::2] += ts * a
                 continue
-            f = achieved[i] if i >= 0 else np.zeros(x[:, 0::2].shape)
+            f = achieved[i] + extra if i >= 0 else np.zeros(x[:, 0::2].shape)
             for j, step in enumerate(self._steps):
                 if step is None:
                     a = f[j] / me[j]
@@ -193,7 +192,7 @@ class Tracker:
             if observer is not None:
                 d_hat = observer.correct(p)
             if d:
-                x_hat = self._predict(x_hat, achieved + d_hat, k, d)
+                x_hat = self._predict(x_hat, achieved, k, d, d_hat)
             if ctrl.filter_reference:
                 x_ref = ref_est.estimate(ref_pos[k])
             else:
