@@ -34,6 +34,7 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
 import numpy as np  # noqa: E402
 
 from fieldplan import problems  # noqa: E402
+from fieldplan.errors import InputError  # noqa: E402
 from fieldplan.scenario import Scenario  # noqa: E402
 
 #: name -> (scenario from the shared problem library, initializer or None for ``--init``)
@@ -138,23 +139,45 @@ def _run_subprocess(name: str, method: str, init: str, timeout: float) -> dict[s
     return {"case": name, "method": method, "status": f"error: {err[:120]}"}
 
 
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of an earlier ``results.csv``; a file that cannot be read is bad input."""
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = set(reader.fieldnames or ())
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(str(path), None, f"cannot read it: {exc}") from None
+    need = {"case", "method", "M", "N", "total_s"}
+    if not need <= header:
+        missing = ", ".join(sorted(need - header))
+        raise InputError(str(path), None, f"not a results.csv of this benchmark (no {missing})")
+    return rows
+
+
+def _number(path: Path, r: dict[str, str], key: str) -> float:
+    try:
+        return float(r[key])
+    except (KeyError, ValueError):
+        raise InputError(str(path), key, f"not a number in case {r.get('case')!r}") from None
+
+
 def _read_rows(path: Path) -> dict[str, dict[str, Any]]:
     """Baseline rows of an earlier ``results.csv``, by case (numbers parsed)."""
     out: dict[str, dict[str, Any]] = {}
-    with open(path, newline="") as fh:
-        for r in csv.DictReader(fh):
-            if r["method"] != "baseline" or not r.get("total_s"):
-                continue
-            row: dict[str, Any] = dict(r)
-            for k in ("M", "N", "A", "repeats", "iterations"):
-                row[k] = int(float(r[k]))
-            for k in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "peak_mib", "cost"):
-                if r.get(k):
-                    row[k] = float(r[k])
-            row["verified"] = r["verified"] == "True"
-            row.pop("speedup", None)
-            row.pop("cost_gap", None)
-            out[r["case"]] = row
+    for r in _csv_rows(path):
+        if r["method"] != "baseline" or not r.get("total_s"):
+            continue
+        row: dict[str, Any] = dict(r)
+        for k in ("M", "N", "A", "repeats", "iterations"):
+            row[k] = int(_number(path, r, k))
+        for k in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "peak_mib", "cost"):
+            if r.get(k):
+                row[k] = _number(path, r, k)
+        row["verified"] = r.get("verified") == "True"
+        row.pop("speedup", None)
+        row.pop("cost_gap", None)
+        out[r["case"]] = row
     return out
 
 
@@ -244,16 +267,14 @@ def rows_from_csv(paths: list[Path]) -> list[dict[str, Any]]:
     """The rows of earlier ``results.csv`` files (the numbers the plot needs parsed)."""
     rows: list[dict[str, Any]] = []
     for path in paths:
-        with open(path, newline="") as fh:
-            for r in csv.DictReader(fh):
-                row: dict[str, Any] = dict(r)
-                if not r.get("total_s"):
-                    continue
-                row["M"], row["N"] = int(float(r["M"])), int(float(r["N"]))
-                row["total_s"] = float(r["total_s"])
-                rows.append(row)
+        for r in _csv_rows(path):
+            if not r.get("total_s"):
+                continue
+            row: dict[str, Any] = dict(r)
+            row["M"], row["N"] = int(_number(path, r, "M")), int(_number(path, r, "N"))
+            row["total_s"] = _number(path, r, "total_s")
+            rows.append(row)
     return rows
-
 
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns one row (dict) per case and method."""
@@ -274,7 +295,10 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.plot_from:
-        plot_rows(rows_from_csv(args.plot_from), (args.out or Path(".")) / "time.png")
+        out = args.out or Path(".")
+        rows_in = rows_from_csv(args.plot_from)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_rows(rows_in, out / "time.png")
         return []
     if args.worker:
         name, method, init = json.loads(args.worker)
@@ -329,4 +353,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
 
 if __name__ == "__main__":
     os.environ.setdefault("MPLBACKEND", "Agg")
-    main()
+    try:
+        main()
+    except InputError as exc:  # one line, as `fieldplan bench` reports it
+        sys.exit(f"bench_planning: error: {exc}")
