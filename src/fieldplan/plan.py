@@ -193,10 +193,26 @@ class Plan:
         return best
 
     def plot(self, path: str | Path | None = None) -> Any:
-        """Draw the plan (delegates to :func:`fieldplan.plots.plot_plan`)."""
+        """Draw the plan (delegates to :func:`fieldplan.plots.plot_plan`).
+
+        Parameters
+        ----------
+        path
+            Also save the figure there.
+        """
         from .plots import plot_plan
 
         return plot_plan(self, path)
+
+    def __repr__(self) -> str:
+        from .display import plan_repr
+
+        return plan_repr(self)
+
+    def _repr_html_(self) -> str:
+        from .display import plan_html
+
+        return plan_html(self)
 
     # ---------------------------------------------------------------- files
 
@@ -231,7 +247,13 @@ class Plan:
         }
 
     def save(self, path: str | Path) -> None:
-        """Write the plan as JSON, atomically (temporary file + rename)."""
+        """Write the plan as JSON, atomically (temporary file + rename).
+
+        Parameters
+        ----------
+        path
+            The plan file; :func:`load_plan` reads it back.
+        """
         atomic_write_text(path, json.dumps(_finite(self.to_dict()), indent=1))
 
     def reference_csv(self) -> str:
@@ -261,7 +283,13 @@ class Plan:
         return out.getvalue()
 
     def save_csv(self, path: str | Path) -> None:
-        """Write :meth:`reference_csv` to a file, atomically."""
+        """Write :meth:`reference_csv` to a file, atomically.
+
+        Parameters
+        ----------
+        path
+            The CSV file.
+        """
         atomic_write_text(path, self.reference_csv())
 
 

@@ -25,7 +25,7 @@ from .reader import Reader as _Reader
 from .reader import kind_of as _kind
 
 #: Defaults of the ``magman`` preset, see ``shared/reference/magman-parameters.md``.
-MAGMAN = {
+MAGMAN: dict[str, dict[str, Any]] = {
     "platform": {
         "grid": [8, 8],
         "pitch": 0.025,
@@ -286,6 +286,16 @@ class Scenario:
         lo = np.asarray(self.platform.workspace_lower)[None, :] + r
         hi = np.asarray(self.platform.workspace_upper)[None, :] - r
         return lo, hi
+
+    def __repr__(self) -> str:
+        from .display import scenario_repr
+
+        return scenario_repr(self)
+
+    def _repr_html_(self) -> str:
+        from .display import scenario_html
+
+        return scenario_html(self)
 
     def with_plan(self, **changes: Any) -> Scenario:
         """Return a copy with some planning settings changed (validated)."""

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import InputError
+from .. import api
+from ..errors import InputError, NotSolvedError
 from ..plan import Plan, load_plan
 from ..scenario import INITS, METHODS, Scenario, load_scenario, scenario_from_dict
 
@@ -71,38 +72,7 @@ def _err(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-class _StopFlag:
-    """First Ctrl-C (or SIGTERM) asks the solver to stop and keep its best iterate;
-    a second one exits at once."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _StopFlag:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not in the main thread
-                pass
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            _err("fieldplan: stopped")
-            raise SystemExit(130)
-        self.requested = True
-        _err(
-            "fieldplan: stopping after this iteration, keeping the best iterate "
-            "(press Ctrl-C again to quit at once)"
-        )
-
-    def __call__(self) -> bool:
-        return self.requested
+_StopFlag = api._StopFlag  # the API's Ctrl-C handling, kept under its old name
 
 
 def _check_output_path(path: str, key: str) -> None:
@@ -117,64 +87,33 @@ def _check_output_path(path: str, key: str) -> None:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    """Plan a scenario."""
-    from ..diagnose import diagnose, precheck
-    from ..model import build_model
-    from ..recovery import plan_with_recovery
-    from ..solve import ProgressPrinter, make_guess
+    """Plan a scenario (through :func:`fieldplan.api.plan`'s steps)."""
+    from ..diagnose import diagnose
     from ..verify import verify_plan
 
     scenario = load_scenario(args.scenario)
-    changes: dict[str, Any] = {}
-    for key in ("init", "method", "seed", "max_iter", "time_limit"):
-        val = getattr(args, key)
-        if val is not None:
-            changes[key] = val
-    if changes:
-        try:
-            scenario = scenario.with_plan(**changes)
-        except InputError as exc:
-            raise InputError("command line", exc.key, exc.problem) from None
+    opts = api.PlanOptions(
+        init=args.init,
+        method=args.method,
+        seed=args.seed,
+        max_iter=args.max_iter,
+        time_limit=args.time_limit,
+        retry=not args.no_retry,
+        strict=False,
+        progress=not args.quiet,
+        log=_err,
+    )
+    scenario = api.with_options(scenario, opts, where="command line")
     _check_output_path(args.output, "-o")
     if args.plot:
         _check_output_path(args.plot, "--plot")
-    warm_plan = load_plan(args.warm) if args.warm else None
-    p = scenario.plan
-    model = build_model(scenario)
-    _err(
-        f"planning {scenario.name}: {scenario.n_objects} objects, {model.actuators.count} "
-        f"actuators, N = {p.n_knots} knots, method {p.method}, "
-        f"init {'warm start from ' + args.warm if args.warm else p.init}"
-    )
-    for line in precheck(scenario):
-        _err(f"warning: {line}")
+    if args.warm:
+        opts = replace(opts, warm=load_plan(args.warm))
     t0 = time.perf_counter()
-    guess = None
-    if warm_plan is not None:
-        from ..initializers.warm import guess_from_plan
-
-        guess = guess_from_plan(scenario, warm_plan, model.actuators.count)
-    else:
-        try:
-            guess = make_guess(scenario, model)
-        except RuntimeError as exc:
-            _err(f"the {p.init} initializer failed: {exc}")
-            if p.init == "linear" or args.no_retry:
-                return EXIT_NOT_SOLVED
-            _err("falling back to the linear initialization")
-            scenario = scenario.with_plan(init="linear")
-            guess = make_guess(scenario, model)
-    _err(f"initial guess ({guess.init}) in {guess.time:.2f} s")
-    progress = None if args.quiet else ProgressPrinter()
-    with _StopFlag() as stop:
-        plan = plan_with_recovery(
-            scenario,
-            retry=not args.no_retry,
-            guess=guess,
-            progress=progress,
-            should_stop=stop,
-            log=_err,
-        )
+    try:
+        plan = api._solve(scenario, opts, warm_label=args.warm)
+    except NotSolvedError:  # no start could be computed (the message was logged)
+        return EXIT_NOT_SOLVED
     wall = time.perf_counter() - t0
     plan.save(args.output)
     csv_path = None
@@ -204,7 +143,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"wrote {args.plot}")
     if not plan.status.ok:
         _err(
-            f"not solved: {plan.status.describe()} ({plan.solver.return_status}); "
+            f"not solved: {api.not_solved_message(plan)}; "
             f"the best iterate was written to {args.output}, marked '{plan.status.value}'"
         )
         for line in diagnose(scenario, plan):

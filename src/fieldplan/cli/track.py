@@ -13,14 +13,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .. import api
 from ..errors import InputError
 from ..tracking.settings import (
     CLI_DELAY,
@@ -28,10 +27,6 @@ from ..tracking.settings import (
     CLI_MISMATCH_GENERIC,
     CLI_NOISE,
     MISMATCH_HELP,
-    AllocationSettings,
-    ControllerSettings,
-    Mismatch,
-    PlantSettings,
     TrackSettings,
 )
 
@@ -168,70 +163,55 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run_track)
 
 
+def options_from_args(args: argparse.Namespace) -> api.TrackOptions:
+    """The API's :class:`~fieldplan.api.TrackOptions` the command-line options describe."""
+    return api.TrackOptions(
+        mismatch=list(args.mismatch) or None,
+        no_mismatch=args.no_mismatch,
+        ideal=args.ideal,
+        noise=args.noise,
+        delay=args.delay,
+        seed=args.seed,
+        runs=args.runs,
+        workers=args.workers,
+        mode=args.mode,
+        lqr=args.lqr,
+        filter_time=args.filter_time,
+        delay_compensation=args.delay_compensation,
+        observer=not args.no_observer,
+        allocator=args.allocator,
+        log=_err,
+    )
+
+
+def _flag(exc: InputError, plan_path: str | None = None) -> InputError:
+    """The API's error with the option named as the command line spells it (``--noise``)."""
+    if exc.source in _FLAGS:
+        return InputError("--" + exc.source.replace("_", "-"), exc.key, exc.problem)
+    if exc.source == "plan" and plan_path is not None:
+        return InputError(plan_path, exc.key, exc.problem)
+    return exc
+
+
+_FLAGS = {"mismatch", "ideal", "noise", "delay", "delay_compensation", "runs", "workers"}
+
+
 def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") -> TrackSettings:
     """The :class:`TrackSettings` the options describe (``InputError`` for bad values).
 
     ``field_model`` (the plan's ``[field] model``) picks the default mismatch."""
-    default = CLI_MISMATCH if field_model == "monopole" else CLI_MISMATCH_GENERIC
-    mismatch = Mismatch() if (args.no_mismatch or args.ideal) else default
-    for spec in args.mismatch:
-        try:
-            mismatch = Mismatch.parse(spec, base=mismatch)
-        except ValueError as exc:
-            raise InputError("--mismatch", None, str(exc)) from None
-    noise = CLI_NOISE if args.noise is None else args.noise
-    delay = CLI_DELAY if args.delay is None else args.delay
-    if args.ideal:
-        if args.mismatch or args.noise or args.delay:
-            raise InputError("--ideal", None, "cannot be combined with --mismatch/--noise/--delay")
-        mismatch, noise, delay = Mismatch(), 0.0, 0
-    if not (math.isfinite(noise) and noise >= 0):
-        raise InputError("--noise", None, f"must be a non-negative number of metres, got {noise}")
-    if noise > 0.01:
-        raise InputError("--noise", None, f"{noise:g} m is more than 10 mm: give it in metres")
-    if delay < 0:
-        raise InputError("--delay", None, f"must be a whole number of samples >= 0, got {delay}")
-    comp = delay if args.delay_compensation is None else args.delay_compensation
-    if comp < 0:
-        raise InputError("--delay-compensation", None, f"must be >= 0, got {comp}")
     try:
-        return TrackSettings(
-            plant=PlantSettings(mismatch=mismatch, noise=noise, delay=delay),
-            controller=ControllerSettings(
-                lqr_input=args.lqr,
-                filter_time=args.filter_time,
-                mode=args.mode,
-                delay_compensation=comp,
-                disturbance_observer=not args.no_observer,
-                # an explicit camera noise; else 0.1 % of the workspace, as the plant's default
-                observer_noise=noise if args.noise and noise > 0 else None,
-            ),
-            allocation=AllocationSettings(solver=args.allocator),
-        )
-    except ValueError as exc:
-        raise InputError("options", None, str(exc)) from None
+        return api.track_settings(options_from_args(args), field_model)
+    except InputError as exc:
+        raise _flag(exc) from None
 
 
-def _scaled_noise(
-    settings: TrackSettings, args: argparse.Namespace, scenario: Any
-) -> TrackSettings:
-    """The default camera noise, 0.2 mm, is 0.1 % of Magman's 200 mm workspace; on a smaller
-    workspace (a 3D volume, a DEP chip of 0.4 mm) the default is 0.1 % of its larger side."""
-    if args.noise is not None or args.ideal:
-        return settings
-    try:
-        lo, hi = scenario["platform"]["workspace"]
-        size = float(max(np.subtract(hi, lo)))
-    except (KeyError, TypeError, ValueError):
-        return settings
-    if not (math.isfinite(size) and 0 < size < MAGMAN_SIZE):
-        return settings
-    plant = replace(settings.plant, noise=CLI_NOISE * size / MAGMAN_SIZE)
-    return replace(settings, plant=plant)
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
 
 
 #: Larger side of Magman's workspace, m: the default camera noise is stated for it.
-MAGMAN_SIZE = 0.2
+MAGMAN_SIZE = api.MAGMAN_SIZE
 
 
 def _check_output(path: str | None, option: str, suffixes: tuple[str, ...]) -> None:
@@ -246,11 +226,10 @@ def _check_output(path: str | None, option: str, suffixes: tuple[str, ...]) -> N
 
 
 def run_track(args: argparse.Namespace) -> int:
-    """Execute the ``track`` subcommand; returns the exit code."""
+    """Execute the ``track`` subcommand (through :func:`fieldplan.api.track`'s steps)."""
     from ..plan import load_plan
-    from ..tracking.ensemble import track_many
 
-    settings = settings_from_args(args)
+    settings_from_args(args)  # bad options before any file is read
     if args.runs < 1:
         raise InputError("--runs", None, f"must be at least 1, got {args.runs}")
     if args.workers is not None and args.workers < 1:
@@ -267,69 +246,12 @@ def run_track(args: argparse.Namespace) -> int:
             )
     plan = load_plan(args.plan)
     try:
-        field_model = str(plan.scenario["field"]["model"])
-    except (KeyError, TypeError):
-        field_model = "monopole"
-    settings = _scaled_noise(settings, args, plan.scenario)
-    if field_model != "monopole":
-        settings = settings_from_args(args, field_model)
-        settings = _scaled_noise(settings, args, plan.scenario)
-        if settings.plant.mismatch.monopole_only:
-            raise InputError(
-                "--mismatch",
-                None,
-                f"c, b and c_spread are constants of the "
-                f"monopole field, not of {field_model!r}: use gain and gain_spread",
-            )
-    if not plan.status.ok:
-        print(
-            f"fieldplan track: warning: the plan is not solved ({plan.status.describe()}); "
-            "executing its best iterate",
-            file=sys.stderr,
-        )
-    try:
-        from ..tracking.tracker import Tracker
-
-        Tracker(plan, settings)  # validates the plan against its scenario before any work
-    except (ValueError, InputError) as exc:
-        raise InputError(args.plan, "scenario", str(exc)) from None
-
-    seeds = [args.seed + i for i in range(args.runs)]
-    cpus = os.cpu_count() or 1
-    workers = min(args.workers or cpus, cpus)
-
-    def progress(done: int, total: int, outcome: Any) -> None:
-        if total == 1:
-            return
-        if outcome.run is not None:
-            r = outcome.run
-            msg = (
-                f"NRMSE mean {100 * float(np.mean(r.nrmse)):.3f} %, contacts {r.n_contacts}, "
-                f"saturated {r.saturated_steps}"
-            )
-        else:
-            msg = f"failed: {outcome.error}"
-        print(f"run {done}/{total} (seed {outcome.seed}): {msg}", file=sys.stderr, flush=True)
-
-    if args.runs > 1:
-        print(
-            f"fieldplan track: {args.runs} runs on {min(workers, args.runs)} processes",
-            file=sys.stderr,
-            flush=True,
-        )
-    outcomes, ensemble = track_many(plan, settings, seeds, workers=workers, progress=progress)
+        main, outcomes = api.track_outcomes(plan, options_from_args(args))
+    except InputError as exc:
+        raise _flag(exc, args.plan) from None
     failed = [o for o in outcomes if o.run is None]
-    for o in failed:
-        print(f"fieldplan track: run with seed {o.seed} failed: {o.error}", file=sys.stderr)
-    main = (
-        outcomes[0].run
-        if outcomes[0].run is not None
-        else next((o.run for o in outcomes if o.run is not None), None)
-    )
     if main is None:
         return EXIT_CONTACT_OR_FAILED
-    if args.runs > 1 and ensemble is not None:
-        main = main.with_ensemble(ensemble)
     main.save(args.output)
     print(summary_table(main))
     if args.plot:

@@ -237,6 +237,7 @@ def build_actuators(scenario: Scenario) -> ActuatorArray:
     p = scenario.platform
     if p.actuators is not None:
         return ActuatorArray.from_positions(p.actuators, bounds=p.command_bounds)
+    assert p.grid is not None  # validated: a grid or an actuator list
     return ActuatorArray.grid(p.grid[0], p.grid[1], p.pitch, origin=p.origin,
                               bounds=p.command_bounds)
 

@@ -128,10 +128,11 @@ def synthetic_plan(scenario: Scenario, gains: tuple[float, float] = (400.0, 40.0
         a_des = a_des + kp * (ref_p[k] - p[k]) + kd * (ref_v[k] - v[k])
         want = np.empty((m, dim))
         for j, body in enumerate(model.bodies):
+            drag = float(getattr(body, "drag", 0.0))  # drag and overdamped bodies only
             if body.kind == "overdamped":  # reach the next point of the line in one step
-                want[j] = body.drag * (ref_p[k + 1, j] - p[k, j]) / h
+                want[j] = drag * (ref_p[k + 1, j] - p[k, j]) / h
             elif body.kind == "drag":  # the mass times the acceleration, plus the drag
-                want[j] = me[j] * a_des[j] + body.drag * (v[k, j] + 0.5 * h * a_des[j])
+                want[j] = me[j] * a_des[j] + drag * (v[k, j] + 0.5 * h * a_des[j])
             else:
                 want[j] = me[j] * a_des[j]
         if lin is None:
@@ -159,7 +160,9 @@ def synthetic_plan(scenario: Scenario, gains: tuple[float, float] = (400.0, 40.0
                 v[k + 1, j] = v[k, j] + h * a
             else:
                 x = interleave(p[k, j], v[k, j])
-                nxt = discrete_step(lambda st, b=body, fj=f[j]: b.derivative(st, fj), x, h)
+                nxt = discrete_step(
+                    lambda st, b=body, fj=f[j]: b.derivative(st, fj), x, h  # type: ignore[misc]
+                )
                 p[k + 1, j], v[k + 1, j] = nxt[0::2], nxt[1::2]
     return Plan(
         status=Status.SOLVED,

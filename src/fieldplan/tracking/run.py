@@ -385,8 +385,36 @@ class Run:
         return doc
 
     def save(self, path: str | Path) -> None:
-        """Write the run as JSON, atomically."""
+        """Write the run as JSON, atomically.
+
+        Parameters
+        ----------
+        path
+            The run file; :func:`load_run` reads it back.
+        """
         atomic_write_text(path, json.dumps(self.to_dict(), allow_nan=False))
+
+    def plot(self, path: str | Path | None = None) -> Any:
+        """Draw the run (delegates to :func:`fieldplan.plots.run.plot_run`).
+
+        Parameters
+        ----------
+        path
+            Also save the figure there.
+        """
+        from ..plots.run import plot_run
+
+        return plot_run(self, path)
+
+    def __repr__(self) -> str:
+        from ..display import run_repr
+
+        return run_repr(self)
+
+    def _repr_html_(self) -> str:
+        from ..display import run_html
+
+        return run_html(self)
 
 
 def load_run(path: str | Path) -> Run:

@@ -1,0 +1,167 @@
+"""fieldplan: trajectory optimization for distributed manipulation by shaping a physical field.
+
+The public API, stated once: everything in ``__all__`` (below) and nothing else. Submodules
+are internal. ``import fieldplan`` is cheap: NumPy, CasADi, OMPL and the tracker are loaded
+only when a name that needs them is first used (:pep:`562`), which also lets the command
+line fix the BLAS thread count before NumPy loads.
+
+>>> import fieldplan as fp
+>>> scenario = fp.load_scenario("examples/single_ball.toml")   # doctest: +SKIP
+>>> plan = fp.plan(scenario, init="linear")                      # doctest: +SKIP
+>>> fp.verify(plan).ok, fp.track(plan, ideal=True)               # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _version
+from typing import TYPE_CHECKING, Any
+
+try:
+    __version__ = _version("fieldplan")
+except PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
+
+#: Public name -> the module that defines it.
+_WHERE = {
+    # scenarios
+    "Scenario": "fieldplan.scenario",
+    "PlatformSpec": "fieldplan.scenario",
+    "FieldSpec": "fieldplan.scenario",
+    "ObjectSpec": "fieldplan.scenario",
+    "PlanSettings": "fieldplan.scenario",
+    "Obstacle": "fieldplan.obstacles",
+    "Ball": "fieldplan.api",
+    "load_scenario": "fieldplan.api",
+    "save_scenario": "fieldplan.api",
+    "make_scenario": "fieldplan.api",
+    "magman_platform": "fieldplan.api",
+    "monopole_field": "fieldplan.api",
+    # planning and checking
+    "PlanOptions": "fieldplan.api",
+    "plan": "fieldplan.api",
+    "Plan": "fieldplan.plan",
+    "Status": "fieldplan.plan",
+    "load_plan": "fieldplan.api",
+    "verify": "fieldplan.api",
+    "Verdict": "fieldplan.verify",
+    # closed-loop execution
+    "TrackOptions": "fieldplan.api",
+    "track": "fieldplan.api",
+    "Mismatch": "fieldplan.tracking.settings",
+    "Run": "fieldplan.tracking.run",
+    "load_run": "fieldplan.api",
+    # plots
+    "plot_plan": "fieldplan.api",
+    "plot_run": "fieldplan.api",
+    "animate_run": "fieldplan.api",
+    # errors
+    "FieldplanError": "fieldplan.errors",
+    "InputError": "fieldplan.errors",
+    "UnknownOptionError": "fieldplan.errors",
+    "NotSolvedError": "fieldplan.errors",
+    "RunFailedError": "fieldplan.errors",
+}
+
+__all__ = [
+    "Ball",
+    "FieldSpec",
+    "FieldplanError",
+    "InputError",
+    "Mismatch",
+    "NotSolvedError",
+    "ObjectSpec",
+    "Obstacle",
+    "Plan",
+    "PlanOptions",
+    "PlanSettings",
+    "PlatformSpec",
+    "Run",
+    "RunFailedError",
+    "Scenario",
+    "Status",
+    "TrackOptions",
+    "UnknownOptionError",
+    "Verdict",
+    "animate_run",
+    "load_plan",
+    "load_run",
+    "load_scenario",
+    "magman_platform",
+    "make_scenario",
+    "monopole_field",
+    "plan",
+    "plot_plan",
+    "plot_run",
+    "save_scenario",
+    "track",
+    "verify",
+]
+
+
+#: Public functions named like a submodule (``fieldplan/plan.py``, ``fieldplan/verify.py``):
+#: the package's attribute is the function; the submodules stay importable by their full
+#: name (``from fieldplan.plan import Plan``), as the package's own code does.
+_SHADOWED = ("plan", "verify")
+
+
+class _Package(types.ModuleType):
+    """The package module: importing a submodule does not replace a public function."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _SHADOWED and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
+
+
+def __getattr__(name: str) -> Any:
+    where = _WHERE.get(name)
+    if where is None:
+        raise AttributeError(f"module 'fieldplan' has no attribute {name!r}")
+    value = getattr(import_module(where), name)
+    globals()[name] = value  # later look-ups are plain attribute access
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*__all__, "__version__"])
+
+
+if TYPE_CHECKING:  # what type checkers and IDEs see
+    from .api import (
+        Ball,
+        PlanOptions,
+        TrackOptions,
+        animate_run,
+        load_plan,
+        load_run,
+        load_scenario,
+        magman_platform,
+        make_scenario,
+        monopole_field,
+        plan,
+        plot_plan,
+        plot_run,
+        save_scenario,
+        track,
+        verify,
+    )
+    from .errors import (
+        FieldplanError,
+        InputError,
+        NotSolvedError,
+        RunFailedError,
+        UnknownOptionError,
+    )
+    from .obstacles import Obstacle
+    from .plan import Plan, Status
+    from .scenario import FieldSpec, ObjectSpec, PlanSettings, PlatformSpec, Scenario
+    from .tracking.run import Run
+    from .tracking.settings import Mismatch
+    from .verify import Verdict

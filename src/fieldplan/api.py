@@ -1,0 +1,972 @@
+"""The Python API of fieldplan: what ``import fieldplan as fp`` gives (see ``fp.__all__``).
+
+Scenario -> :func:`plan` -> :class:`~fieldplan.plan.Plan` -> :func:`verify` and
+:func:`track` -> :class:`~fieldplan.tracking.run.Run`; files and plots of both. The command
+line (:mod:`fieldplan.cli`) is a thin layer over these functions.
+
+Errors are exceptions, never exit codes:
+
+- bad input (a file, a key, an option): :class:`~fieldplan.errors.InputError`, with the
+  one-line message the command line prints after ``fieldplan: error:``; an unknown option
+  is an :class:`~fieldplan.errors.UnknownOptionError` (also a ``TypeError``) naming it;
+- a solve that does not end solved: :class:`~fieldplan.errors.NotSolvedError`, carrying the
+  best iterate as ``exc.plan``. With ``strict=False``, :func:`plan` returns that plan instead
+  and ``plan.status`` says how the solve ended (for parameter sweeps);
+- no closed-loop run finished: :class:`~fieldplan.errors.RunFailedError`.
+
+CasADi, OMPL and the tracker are imported only when a function needs them, so that
+``import fieldplan`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from .errors import InputError, NotSolvedError, RunFailedError, UnknownOptionError
+from .obstacles import Obstacle
+from .plan import Plan
+from .plan import load_plan as _load_plan
+from .scenario import (
+    MAGMAN,
+    FieldSpec,
+    ObjectSpec,
+    PlanSettings,
+    PlatformSpec,
+    Scenario,
+    scenario_from_dict,
+)
+from .scenario import load_scenario as _load_scenario
+
+if TYPE_CHECKING:
+    from .solve import Progress
+    from .tracking.run import Run
+    from .tracking.settings import Mismatch, TrackSettings
+    from .verify import Verdict
+
+_O = TypeVar("_O")
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _options(cls: type[_O], options: _O | None, changes: Mapping[str, Any], where: str) -> _O:
+    """``options`` (default ``cls()``) with ``changes``; an unknown name is an error naming it."""
+    known = [f.name for f in fields(cls)]  # type: ignore[arg-type]  # cls is a dataclass
+    for name in changes:
+        if name not in known:
+            raise UnknownOptionError(where, name, known)
+    if options is not None and not isinstance(options, cls):
+        raise InputError(
+            where, "options", f"must be a {cls.__name__}, not {type(options).__name__}"
+        )
+    base = options if options is not None else cls()
+    return replace(base, **changes) if changes else base  # type: ignore[type-var]
+
+
+# ------------------------------------------------------------------------------ scenarios
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Parameters
+    ----------
+    path
+        The scenario file (the format: the documentation's *Scenario file* page).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    InputError
+        A missing file, a file that is not TOML, or any invalid content; the message names
+        the file, the key and the problem in one line.
+    """
+    return _load_scenario(path)
+
+
+def save_scenario(scenario: Scenario, path: str | Path) -> None:
+    """Write a scenario as a TOML file (atomically) that :func:`load_scenario` reads back.
+
+    Parameters
+    ----------
+    scenario
+        The scenario, e.g. from :func:`make_scenario`.
+    path
+        The file to write.
+    """
+    from .files import atomic_write_text
+
+    atomic_write_text(path, scenario_toml(scenario))
+
+
+def scenario_toml(scenario: Scenario) -> str:
+    """The scenario as TOML text (:meth:`Scenario.to_dict` written with ``tomli_w``).
+
+    Parameters
+    ----------
+    scenario
+        The scenario.
+
+    Returns
+    -------
+    str
+        A document :func:`load_scenario` reads back to an equal scenario.
+    """
+    import tomli_w
+
+    return tomli_w.dumps(scenario.to_dict())
+
+
+def magman_platform(grid: tuple[int, int] = (8, 8)) -> PlatformSpec:
+    """The Magman platform preset: a grid of coils at 25 mm pitch, commands in ``[0, 1]``.
+
+    Parameters
+    ----------
+    grid
+        Coils along x and along y (Magman: 8 x 8). The workspace reaches half a pitch
+        beyond the outer coils.
+
+    Returns
+    -------
+    PlatformSpec
+        The platform (``preset = "magman"``); its field is :func:`monopole_field`.
+    """
+    p = MAGMAN["platform"]
+    pitch = float(p["pitch"])
+    nx, ny = (int(g) for g in grid)
+    return PlatformSpec(
+        grid=(nx, ny),
+        pitch=pitch,
+        origin=(0.0, 0.0),
+        workspace_lower=(-pitch / 2, -pitch / 2),
+        workspace_upper=((nx - 0.5) * pitch, (ny - 0.5) * pitch),
+        command_bounds=(0.0, 1.0),
+        preset="magman",
+    )
+
+
+def monopole_field(c: float | None = None, b: float | None = None) -> FieldSpec:
+    """The Magman force model of paper eq. (19) (a monopole per coil).
+
+    Parameters
+    ----------
+    c
+        Field strength constant, N m^5 per unit command (default: Magman's, 10 mm ball).
+    b
+        Length constant, m (default: Magman's).
+
+    Returns
+    -------
+    FieldSpec
+        The field, the default ``c`` and ``b`` of every object.
+    """
+    f = MAGMAN["field"]
+    return FieldSpec(
+        model="monopole",
+        c=float(f["c"] if c is None else c),
+        b=float(f["b"] if b is None else b),
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ball:
+    """One object of a scenario built in code (an ``[[objects]]`` table of the TOML file).
+
+    Parameters
+    ----------
+    start, goal
+        Center positions, m.
+    radius, mass
+        m, kg (default: Magman's 10 mm steel ball).
+    start_velocity, goal_velocity
+        m/s (default zero).
+    goal_tolerance
+        Radius of a goal disc, m (0: a point goal).
+    c, b
+        This object's field constants (default: the field's).
+    body
+        ``"rolling"`` (effective mass 7/5 m), ``"point"``, ``"drag"`` or ``"overdamped"``.
+    drag
+        Viscous drag coefficient, N s/m (``drag`` and ``overdamped`` bodies).
+    """
+
+    start: Sequence[float]
+    goal: Sequence[float]
+    radius: float = 0.005
+    mass: float = 0.00419
+    start_velocity: Sequence[float] | None = None
+    goal_velocity: Sequence[float] | None = None
+    goal_tolerance: float = 0.0
+    c: float | None = None
+    b: float | None = None
+    body: str = "rolling"
+    drag: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``[[objects]]`` table: only the keys that were given.
+
+        Returns
+        -------
+        dict
+            Radius, mass, start, goal and every optional key that is set.
+        """
+        d: dict[str, Any] = {
+            "radius": self.radius,
+            "mass": self.mass,
+            "start": [float(v) for v in self.start],
+            "goal": [float(v) for v in self.goal],
+        }
+        for key in ("start_velocity", "goal_velocity"):
+            v = getattr(self, key)
+            if v is not None:
+                d[key] = [float(x) for x in v]
+        if self.goal_tolerance:
+            d["goal_tolerance"] = self.goal_tolerance
+        for key in ("c", "b"):
+            if getattr(self, key) is not None:
+                d[key] = getattr(self, key)
+        if self.body != "rolling":
+            d["body"] = self.body
+        if self.drag:
+            d["drag"] = self.drag
+        return d
+
+
+def make_scenario(
+    objects: Sequence[Ball | ObjectSpec | Mapping[str, Any]],
+    plan: PlanSettings,
+    *,
+    platform: PlatformSpec | None = None,
+    field: FieldSpec | None = None,
+    obstacles: Sequence[Obstacle] = (),
+    name: str = "scenario",
+) -> Scenario:
+    """Build and validate a scenario in code, exactly as if it were read from TOML.
+
+    The pieces become the TOML document's tables and go through the same validation as
+    :func:`load_scenario`, so a scenario built here equals the same one read from a file,
+    and a mistake gives the same one-line :class:`~fieldplan.errors.InputError`.
+
+    Parameters
+    ----------
+    objects
+        The objects: :class:`Ball`, ``ObjectSpec`` or ``[[objects]]`` tables (dicts).
+    plan
+        How to plan (:class:`~fieldplan.scenario.PlanSettings`, the ``[plan]`` table).
+    platform
+        The actuator array (default: :func:`magman_platform`).
+    field
+        The force field (default: :func:`monopole_field`).
+    obstacles
+        Static obstacles.
+    name
+        The scenario's name (also the source named in error messages).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+    """
+    platform = platform if platform is not None else magman_platform()
+    field = field if field is not None else monopole_field()
+    shell = Scenario(
+        name=name,
+        platform=platform,
+        field=field,
+        objects=(),
+        plan=plan,
+        obstacles=tuple(obstacles),
+    )
+    doc = shell.to_dict()
+    tables = []
+    for i, o in enumerate(objects):
+        if isinstance(o, Ball):
+            tables.append(o.to_dict())
+        elif isinstance(o, ObjectSpec):
+            one = replace(shell, objects=(o,)).to_dict()["objects"][0]
+            tables.append(one)
+        elif isinstance(o, Mapping):
+            tables.append(dict(o))
+        else:
+            raise InputError(name, f"objects[{i}]", f"must be a Ball, not {type(o).__name__}")
+    doc["objects"] = tables
+    return scenario_from_dict(doc, source=name)
+
+
+# ------------------------------------------------------------------------------ planning
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanOptions:
+    """Options of :func:`plan` (and of ``fieldplan plan``). ``None``: the scenario's value.
+
+    Parameters
+    ----------
+    init
+        ``"rrt"`` or ``"linear"`` initialization (Algorithm 1).
+    method
+        ``"fast"`` or ``"baseline"`` NLP formulation.
+    seed
+        Seed of the RRT initializer.
+    max_iter
+        Solver iteration limit.
+    time_limit
+        Solver wall-time limit, s.
+    tolerance
+        Solver convergence tolerance.
+    warm
+        Start from this earlier plan (re-timed and bent to the new starts and goals; on the
+        same grid and horizon with its multipliers) instead of the initializer.
+    retry
+        Retry a failed solve with other strategies (:mod:`fieldplan.recovery`).
+    strict
+        Raise :class:`~fieldplan.errors.NotSolvedError` when the solve does not end solved;
+        ``False`` returns the best iterate, marked with its status.
+    progress
+        ``True``: the solver's progress (one updating line in a Jupyter notebook, a table on
+        stderr elsewhere); ``False``: none; a callable: called with every iteration's
+        :class:`~fieldplan.solve.Progress`.
+    log
+        ``True``: what the planner does (initializer, retries) as lines on stderr;
+        ``False``: nothing; a callable: called with each line.
+    should_stop
+        Polled at every iteration; True stops the solve, keeping the best iterate
+        (default: a first Ctrl-C / SIGTERM does that, a second one quits).
+    """
+
+    init: str | None = None
+    method: str | None = None
+    seed: int | None = None
+    max_iter: int | None = None
+    time_limit: float | None = None
+    tolerance: float | None = None
+    warm: Plan | None = None
+    retry: bool = True
+    strict: bool = True
+    progress: bool | Callable[[Progress], None] = True
+    log: bool | Callable[[str], None] = True
+    should_stop: Callable[[], bool] | None = None
+
+
+_SCENARIO_OPTIONS = ("init", "method", "seed", "max_iter", "time_limit", "tolerance")
+
+
+def _logger(log: bool | Callable[[str], None]) -> Callable[[str], None]:
+    if callable(log):
+        return log
+    return _err if log else (lambda _msg: None)
+
+
+def with_options(
+    scenario: Scenario, options: PlanOptions, where: str = "fieldplan.plan"
+) -> Scenario:
+    """The scenario with the planning settings of ``options`` that are set.
+
+    Parameters
+    ----------
+    scenario
+        The scenario.
+    options
+        The options; ``None`` fields keep the scenario's value.
+    where
+        The source named in an error message.
+
+    Returns
+    -------
+    Scenario
+        The scenario with validated settings.
+
+    Raises
+    ------
+    InputError
+        A value that is not allowed, e.g. ``plan.init: must be one of rrt, linear``.
+    """
+    changes = {k: getattr(options, k) for k in _SCENARIO_OPTIONS if getattr(options, k) is not None}
+    if not changes:
+        return scenario
+    try:
+        return scenario.with_plan(**changes)
+    except InputError as exc:
+        raise InputError(where, exc.key, exc.problem) from None
+
+
+class _StopFlag:
+    """First Ctrl-C (or SIGTERM) asks the solver to stop and keep its best iterate;
+    a second one exits at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not in the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            _err("fieldplan: stopped")
+            raise SystemExit(130)
+        self.requested = True
+        _err(
+            "fieldplan: stopping after this iteration, keeping the best iterate "
+            "(press Ctrl-C again to quit at once)"
+        )
+
+    def __call__(self) -> bool:
+        return self.requested
+
+
+def not_solved_message(plan: Plan) -> str:
+    """The one-line reason a plan is not solved, e.g. ``the solver stopped at its iteration
+    limit (Maximum_Iterations_Exceeded)``.
+
+    Parameters
+    ----------
+    plan
+        A plan that is not solved.
+
+    Returns
+    -------
+    str
+        The reason (the command line prints it after ``not solved:``).
+    """
+    return f"{plan.status.describe()} ({plan.solver.return_status})"
+
+
+def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None) -> Plan:
+    """Plan a scenario whose settings already include ``opts``; never raises NotSolved."""
+    from .diagnose import precheck
+    from .model import build_model
+    from .recovery import plan_with_recovery
+    from .solve import make_guess
+
+    say = _logger(opts.log)
+    p = scenario.plan
+    model = build_model(scenario)
+    warm_from = warm_label or "an earlier plan"
+    say(
+        f"planning {scenario.name}: {scenario.n_objects} objects, {model.actuators.count} "
+        f"actuators, N = {p.n_knots} knots, method {p.method}, "
+        f"init {'warm start from ' + warm_from if opts.warm is not None else p.init}"
+    )
+    for line in precheck(scenario):
+        say(f"warning: {line}")
+    if opts.warm is not None:
+        from .initializers.warm import guess_from_plan
+
+        guess = guess_from_plan(scenario, opts.warm, model.actuators.count)
+    else:
+        try:
+            guess = make_guess(scenario, model)
+        except RuntimeError as exc:
+            say(f"the {p.init} initializer failed: {exc}")
+            if p.init == "linear" or not opts.retry:
+                raise NotSolvedError(f"the {p.init} initializer failed: {exc}") from None
+            say("falling back to the linear initialization")
+            scenario = scenario.with_plan(init="linear")
+            guess = make_guess(scenario, model)
+    say(f"initial guess ({guess.init}) in {guess.time:.2f} s")
+    progress: Any = opts.progress
+    if progress is True:
+        from .display import progress_display
+
+        progress = progress_display()
+    elif progress is False:
+        progress = None
+    with _StopFlag() as stop:
+        plan = plan_with_recovery(
+            scenario,
+            retry=opts.retry,
+            guess=guess,
+            progress=progress,
+            should_stop=opts.should_stop or stop,
+            log=say,
+        )
+    done = getattr(progress, "close", None)
+    if done is not None:
+        done()
+    return plan
+
+
+def plan(scenario: Scenario, options: PlanOptions | None = None, **changes: Any) -> Plan:
+    """Plan every object's motion for a scenario (paper eq. 14).
+
+    Parameters
+    ----------
+    scenario
+        What to plan (:func:`load_scenario` or :func:`make_scenario`).
+    options
+        A :class:`PlanOptions`; default ``PlanOptions()``.
+    **changes
+        Any field of :class:`PlanOptions` by name, e.g. ``init="linear"``, on top of
+        ``options``. An unknown name raises :class:`~fieldplan.errors.UnknownOptionError`.
+
+    Returns
+    -------
+    Plan
+        The solved plan (with ``strict=False`` possibly the best iterate of a failed solve;
+        see ``plan.status``).
+
+    Raises
+    ------
+    InputError
+        A bad option value, e.g. ``fieldplan.plan: plan.method: must be one of fast, ...``.
+    NotSolvedError
+        With ``strict=True`` (default), when the solve does not end solved; ``exc.plan``
+        is the best iterate.
+    """
+    opts = _options(PlanOptions, options, changes, "fieldplan.plan")
+    if not isinstance(scenario, Scenario):
+        raise InputError(
+            "fieldplan.plan", "scenario", f"must be a Scenario, not {type(scenario).__name__}"
+        )
+    result = _solve(with_options(scenario, opts), opts)
+    if opts.strict and not result.status.ok:
+        raise NotSolvedError(not_solved_message(result), result)
+    return result
+
+
+def verify(plan: Plan, scenario: Scenario | None = None) -> Verdict:
+    """Check a plan independently of the solver (plain NumPy re-implementation).
+
+    Dynamics defect at and between the knots, bounds, collisions, goals, force consistency
+    and cost, each against a named tolerance.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    scenario
+        The scenario to check it against (default: the one stored in the plan).
+
+    Returns
+    -------
+    Verdict
+        ``verdict.ok`` and one :class:`~fieldplan.verify.Check` per property
+        (``verdict.table()`` prints them).
+    """
+    from .verify import verify_plan
+
+    if scenario is None:
+        scenario = scenario_from_dict(plan.scenario, source="plan.scenario")
+    return verify_plan(scenario, plan)
+
+
+def load_plan(path: str | Path) -> Plan:
+    """Read a plan file written by :meth:`Plan.save` or ``fieldplan plan``.
+
+    Parameters
+    ----------
+    path
+        The plan file (JSON, ``fieldplan.plan/1``).
+
+    Returns
+    -------
+    Plan
+        The plan.
+
+    Raises
+    ------
+    InputError
+        A missing file, a file that is not JSON or not a fieldplan plan.
+    """
+    return _load_plan(path)
+
+
+# ------------------------------------------------------------------------------ tracking
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackOptions:
+    """Options of :func:`track` (and of ``fieldplan track``); the defaults are the command
+    line's: a realistic plant (model mismatch, 0.2 mm camera noise, one sample of delay).
+
+    Parameters
+    ----------
+    mismatch
+        Model mismatch of the simulated plant: a ``Mismatch``, or text such as
+        ``"c=0.1,damping=0.02"`` (several texts apply in order) that changes the named
+        terms of the default (:data:`~fieldplan.tracking.settings.CLI_MISMATCH` for the
+        monopole field, a relative force gain otherwise).
+    no_mismatch
+        Start ``mismatch`` from zero instead of the default.
+    ideal
+        No mismatch, no noise, no delay (cannot be combined with those).
+    noise
+        Camera noise standard deviation, m (default 0.2 mm, 0.1 % of a smaller workspace).
+    delay
+        Measurement delay, whole samples (default 1).
+    seed
+        Seed of the (first) run.
+    runs
+        Runs with seeds ``seed .. seed + runs - 1`` over the machine's cores; the result is
+        the first run with the envelope of all (``run.ensemble``).
+    workers
+        Processes for several runs (default and maximum: the number of cores).
+    mode
+        ``"feedback"`` (eq. 29), ``"feedforward"`` or ``"open_loop"``.
+    lqr
+        Input of the LQR design model: ``"force"`` or ``"acceleration"``.
+    filter_time
+        Velocity filter time constant, s (default 5 Ts).
+    delay_compensation
+        Samples of delay the controller predicts over (default: ``delay``).
+    observer
+        Use the disturbance observer (False: the paper's eq. 29 as written).
+    allocator
+        Allocation QP solver, ``"daqp"`` or ``"bvls"``.
+    log
+        ``True``: warnings and per-run progress on stderr; ``False``: none; a callable:
+        called with each line.
+    """
+
+    mismatch: Mismatch | str | Sequence[str] | None = None
+    no_mismatch: bool = False
+    ideal: bool = False
+    noise: float | None = None
+    delay: int | None = None
+    seed: int = 0
+    runs: int = 1
+    workers: int | None = None
+    mode: str = "feedback"
+    lqr: str = "force"
+    filter_time: float | None = None
+    delay_compensation: int | None = None
+    observer: bool = True
+    allocator: str = "daqp"
+    log: bool | Callable[[str], None] = True
+
+
+#: Larger side of Magman's workspace, m: the default camera noise is stated for it.
+MAGMAN_SIZE = 0.2
+
+
+def track_settings(
+    options: TrackOptions,
+    field_model: str = "monopole",
+    scenario: Mapping[str, Any] | None = None,
+) -> TrackSettings:
+    """The tracker's settings that ``options`` describe.
+
+    Parameters
+    ----------
+    options
+        The options.
+    field_model
+        The plan's ``[field] model``: picks the default mismatch.
+    scenario
+        The plan's scenario (plain dict): scales the default camera noise to a workspace
+        smaller than Magman's.
+
+    Returns
+    -------
+    TrackSettings
+        Plant, controller and allocation settings.
+
+    Raises
+    ------
+    InputError
+        A bad value; the message's source is the option's name (``noise``, ``mismatch``).
+    """
+    from .tracking.settings import (
+        CLI_DELAY,
+        CLI_MISMATCH,
+        CLI_MISMATCH_GENERIC,
+        CLI_NOISE,
+        AllocationSettings,
+        ControllerSettings,
+        Mismatch,
+        PlantSettings,
+        TrackSettings,
+    )
+
+    o = options
+    given = o.mismatch
+    texts: list[str] = []
+    if isinstance(given, str):
+        texts = [given]
+    elif given is not None and not isinstance(given, Mismatch):
+        texts = [str(t) for t in given]
+    default = CLI_MISMATCH if field_model == "monopole" else CLI_MISMATCH_GENERIC
+    mismatch = Mismatch() if (o.no_mismatch or o.ideal) else default
+    if isinstance(given, Mismatch):
+        mismatch = given
+    for spec in texts:
+        try:
+            mismatch = Mismatch.parse(spec, base=mismatch)
+        except ValueError as exc:
+            raise InputError("mismatch", None, str(exc)) from None
+    noise = CLI_NOISE if o.noise is None else o.noise
+    delay = CLI_DELAY if o.delay is None else o.delay
+    if o.ideal:
+        if given or o.noise or o.delay:
+            raise InputError("ideal", None, "cannot be combined with --mismatch/--noise/--delay")
+        mismatch, noise, delay = Mismatch(), 0.0, 0
+    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
+        raise InputError("noise", None, f"must be a non-negative number of metres, got {noise}")
+    if noise > 0.01:
+        raise InputError("noise", None, f"{noise:g} m is more than 10 mm: give it in metres")
+    if delay < 0:
+        raise InputError("delay", None, f"must be a whole number of samples >= 0, got {delay}")
+    comp = delay if o.delay_compensation is None else o.delay_compensation
+    if comp < 0:
+        raise InputError("delay_compensation", None, f"must be >= 0, got {comp}")
+    try:
+        settings = TrackSettings(
+            plant=PlantSettings(mismatch=mismatch, noise=noise, delay=delay),
+            controller=ControllerSettings(
+                lqr_input=o.lqr,
+                filter_time=o.filter_time,
+                mode=o.mode,
+                delay_compensation=comp,
+                disturbance_observer=o.observer,
+                # an explicit camera noise; else 0.1 % of the workspace, as the plant's default
+                observer_noise=noise if o.noise and noise > 0 else None,
+            ),
+            allocation=AllocationSettings(solver=o.allocator),
+        )
+    except ValueError as exc:
+        raise InputError("options", None, str(exc)) from None
+    if scenario is not None and o.noise is None and not o.ideal:
+        # the default camera noise, 0.2 mm, is 0.1 % of Magman's 200 mm workspace; on a
+        # smaller workspace (a 3D volume, a DEP chip) it is 0.1 % of its larger side
+        try:
+            lo, hi = scenario["platform"]["workspace"]
+            size = float(max(b - a for a, b in zip(lo, hi, strict=True)))
+        except (KeyError, TypeError, ValueError):
+            size = math.nan
+        if math.isfinite(size) and 0 < size < MAGMAN_SIZE:
+            settings = replace(
+                settings, plant=replace(settings.plant, noise=CLI_NOISE * size / MAGMAN_SIZE)
+            )
+    if field_model != "monopole" and settings.plant.mismatch.monopole_only:
+        raise InputError(
+            "mismatch",
+            None,
+            f"c, b and c_spread are constants of the "
+            f"monopole field, not of {field_model!r}: use gain and gain_spread",
+        )
+    return settings
+
+
+def field_model_of(plan: Plan) -> str:
+    """The ``[field] model`` of the plan's scenario (``"monopole"`` when not recorded).
+
+    Parameters
+    ----------
+    plan
+        The plan.
+
+    Returns
+    -------
+    str
+        The field model's name.
+    """
+    try:
+        return str(plan.scenario["field"]["model"])
+    except (KeyError, TypeError):
+        return "monopole"
+
+
+def track_outcomes(plan: Plan, options: TrackOptions) -> tuple[Run | None, list[Any]]:
+    """Execute a plan ``options.runs`` times; the main run (with the ensemble) and all outcomes.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    options
+        The options (validated here).
+
+    Returns
+    -------
+    main, outcomes
+        The first finished run (``None`` when none finished) and every run's outcome.
+    """
+    from .tracking.ensemble import track_many
+    from .tracking.tracker import Tracker
+
+    say = _logger(options.log)
+    settings = track_settings(options, field_model_of(plan), plan.scenario)
+    if options.runs < 1:
+        raise InputError("runs", None, f"must be at least 1, got {options.runs}")
+    if options.workers is not None and options.workers < 1:
+        raise InputError("workers", None, f"must be at least 1, got {options.workers}")
+    if not plan.status.ok:
+        say(
+            f"fieldplan track: warning: the plan is not solved ({plan.status.describe()}); "
+            "executing its best iterate"
+        )
+    try:
+        Tracker(plan, settings)  # validates the plan against its scenario before any work
+    except (ValueError, InputError) as exc:
+        raise InputError("plan", "scenario", str(exc)) from None
+    seeds = [options.seed + i for i in range(options.runs)]
+    cpus = os.cpu_count() or 1
+    workers = min(options.workers or cpus, cpus)
+
+    def progress(done: int, total: int, outcome: Any) -> None:
+        if total == 1:
+            return
+        if outcome.run is not None:
+            r = outcome.run
+            msg = (
+                f"NRMSE mean {100 * float(sum(r.nrmse) / len(r.nrmse)):.3f} %, contacts "
+                f"{r.n_contacts}, saturated {r.saturated_steps}"
+            )
+        else:
+            msg = f"failed: {outcome.error}"
+        say(f"run {done}/{total} (seed {outcome.seed}): {msg}")
+
+    if options.runs > 1:
+        say(f"fieldplan track: {options.runs} runs on {min(workers, options.runs)} processes")
+    outcomes, ensemble = track_many(plan, settings, seeds, workers=workers, progress=progress)
+    for o in outcomes:
+        if o.run is None:
+            say(f"fieldplan track: run with seed {o.seed} failed: {o.error}")
+    main = next((o.run for o in outcomes if o.run is not None), None)
+    if main is not None and options.runs > 1 and ensemble is not None:
+        main = main.with_ensemble(ensemble)
+    return main, outcomes
+
+
+def track(plan: Plan, options: TrackOptions | None = None, **changes: Any) -> Run:
+    """Execute a plan in closed loop on the simulated platform (paper III.B, eqs. 27-29).
+
+    Parameters
+    ----------
+    plan
+        The plan (:func:`plan` or :func:`load_plan`).
+    options
+        A :class:`TrackOptions`; default ``TrackOptions()`` (the command line's realistic
+        plant; ``ideal=True`` for none).
+    **changes
+        Any field of :class:`TrackOptions` by name, e.g. ``ideal=True``, on top of
+        ``options``. An unknown name raises :class:`~fieldplan.errors.UnknownOptionError`.
+
+    Returns
+    -------
+    Run
+        The recorded run, its metrics (``run.nrmse``, ``run.n_contacts``) and with
+        ``runs > 1`` the envelope of all runs (``run.ensemble``).
+
+    Raises
+    ------
+    InputError
+        A bad option value, or a plan that does not fit its scenario.
+    RunFailedError
+        When no run finished.
+    """
+    opts = _options(TrackOptions, options, changes, "fieldplan.track")
+    main, outcomes = track_outcomes(plan, opts)
+    if main is None:
+        raise RunFailedError(
+            "; ".join(f"run with seed {o.seed} failed: {o.error}" for o in outcomes)
+        )
+    return main
+
+
+def load_run(path: str | Path) -> Run:
+    """Read a run file written by :meth:`Run.save` or ``fieldplan track``.
+
+    Parameters
+    ----------
+    path
+        The run file (JSON, ``fieldplan.run/1``).
+
+    Returns
+    -------
+    Run
+        The run.
+
+    Raises
+    ------
+    InputError
+        A missing file, a file that is not JSON or not a fieldplan run.
+    """
+    from .tracking.run import load_run as _load_run
+
+    return _load_run(path)
+
+
+# ------------------------------------------------------------------------------ plots
+
+
+def plot_plan(plan: Plan, path: str | Path | None = None) -> Any:
+    """One summary figure of a plan: paths on the platform, coil commands, forces.
+
+    Parameters
+    ----------
+    plan
+        The plan.
+    path
+        Also save the figure there (PNG, PDF, SVG).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
+    from .plots import plot_plan as _plot_plan
+
+    return _plot_plan(plan, path)
+
+
+def plot_run(run: Run, path: str | Path | None = None) -> Any:
+    """Planned against executed paths and the tracking errors of a run.
+
+    Parameters
+    ----------
+    run
+        The run.
+    path
+        Also save the figure there.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure.
+    """
+    from .plots.run import plot_run as _plot_run
+
+    return _plot_run(run, path)
+
+
+def animate_run(run: Run, path: str | Path) -> int:
+    """An animation of a run (GIF; MP4 when ffmpeg is installed).
+
+    Parameters
+    ----------
+    run
+        The run.
+    path
+        The file to write, ``.gif`` or ``.mp4``.
+
+    Returns
+    -------
+    int
+        The number of frames written.
+    """
+    from .plots.run import animate_run as _animate_run
+
+    return _animate_run(run, path)
