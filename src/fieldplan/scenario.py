@@ -105,6 +105,8 @@ class FieldSpec:
         Field strength constant, N m^5 per unit command (monopole model).
     b
         Height-like length constant of the monopole model, m.
+    params
+        The ``[field]`` table's parameters of a field model other than the monopole.
     """
 
     model: str

@@ -70,7 +70,13 @@ class Check:
 
 @dataclass(frozen=True)
 class Verdict:
-    """All checks of a plan."""
+    """All checks of a plan.
+
+    Attributes
+    ----------
+    checks
+        One :class:`Check` per verified property.
+    """
 
     checks: tuple[Check, ...]
 

@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Plan and execute collision-free motions of many objects moved at the "
         "same time by one actuator-shaped field (Magman: steel balls on a coil grid).",
     )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"fieldplan {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     plan_cmds.register(sub)
