@@ -1,0 +1,25 @@
+"""
+Eight balls rearranged
+======================
+
+Paper IV.B: eight balls on the border move to the opposite ball's place in 2 s, the main job (``examples/rearrange8.toml``).
+"""
+
+from pathlib import Path
+
+import fieldplan as fp
+
+# the gallery runs in docs/gallery of a checkout
+examples = Path.cwd().resolve().parents[1] / "examples"
+scenario = fp.load_scenario(examples / "rearrange8.toml")
+scenario
+
+# %%
+# Plan it (linear initialization) and check the plan independently.
+plan = fp.plan(scenario, init="linear", progress=False, log=False)
+print(plan)
+print("independent check:", "passed" if fp.verify(plan).ok else "FAILED")
+
+# %%
+# The plan: paths on the platform, coil commands, forces.
+figure = fp.plot_plan(plan)
