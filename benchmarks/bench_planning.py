@@ -82,7 +82,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     from fieldplan.model import build_model
     from fieldplan.scenario import scenario_from_dict
     from fieldplan.solve import make_guess, solve_transcription
-    from fieldplan.transcription import build_transcription
+    from fieldplan.solvers import build_transcription
     from fieldplan.verify import verify_plan
 
     s = case_scenario(name, init).with_plan(method=method)

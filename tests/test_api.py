@@ -287,7 +287,7 @@ def test_notebook_progress_is_one_throttled_line(monkeypatch: pytest.MonkeyPatch
     import IPython.display
 
     from fieldplan import display
-    from fieldplan.solve import Progress
+    from fieldplan.progress import Progress
 
     shown: list[str] = []
 

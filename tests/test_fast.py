@@ -1,4 +1,4 @@
-"""Tests of the fast transcription (fieldplan.fast, fieldplan.fast_solve).
+"""Tests of the fast transcription (fieldplan.solvers.fast_nlp, fieldplan.solvers.fast_ipopt).
 
 Properties, not numbers: every plan passes the independent checker, the fast method's
 cost is within ``COST_FACTOR`` of the baseline's from the same initial guess, pair
@@ -12,13 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fieldplan.fast import FastSettings, build_fast
-from fieldplan.fast_solve import plan_fast
 from fieldplan.initializers import InitialGuess, states_from_positions
 from fieldplan.model import build_model
 from fieldplan.scenario import Scenario, scenario_from_dict
 from fieldplan.solve import make_guess, solve_transcription
-from fieldplan.transcription import build_baseline
+from fieldplan.solvers.baseline import build_baseline
+from fieldplan.solvers.fast_ipopt import build_fast
+from fieldplan.solvers.fast_nlp import FastSettings
 from fieldplan.verify import verify_plan
 
 #: The fast method may end in another local optimum; it must not be much worse.
@@ -53,7 +53,7 @@ def solve_both(s: Scenario) -> tuple[Any, Any]:
     model = build_model(s)
     guess = make_guess(s, model)
     base = solve_transcription(build_baseline(s, model), guess)
-    fast = plan_fast(build_fast(s, model), guess)
+    fast = solve_transcription(build_fast(s, model), guess)
     return base, fast
 
 
@@ -109,7 +109,7 @@ def test_screening_adds_pairs_the_guess_kept_apart() -> None:
         time=0.0,
     )
     tr = build_fast(s, model, settings=FastSettings(screen_distance=0.5, bend=0.0))
-    plan = plan_fast(tr, far)
+    plan = solve_transcription(tr, far)
     assert_verified(s, plan)
     assert plan.solver.extra["pairs"][0] == 0
     assert plan.solver.extra["rounds"] >= 2
@@ -139,7 +139,7 @@ def test_goal_disc() -> None:
         o["goal_tolerance"] = 0.005
     s = scenario_from_dict(doc)
     model = build_model(s)
-    plan = plan_fast(build_fast(s, model), make_guess(s, model))
+    plan = solve_transcription(build_fast(s, model), make_guess(s, model))
     assert_verified(s, plan)
     for j, o in enumerate(s.objects):
         assert np.linalg.norm(plan.states[-1, j, 0::2] - o.goal) <= o.goal_tolerance + 1e-6
@@ -172,8 +172,8 @@ def test_local_coil_derivatives() -> None:
     hand-assembled Jacobian and Hessian still equal CasADi's AD of the same g."""
     import casadi as ca
 
-    from fieldplan.fast import nearest_coils
     from fieldplan.notation import pair_indices
+    from fieldplan.solvers.fast_nlp import nearest_coils
 
     s = scenario(*THREE, sample_time=0.1)
     model = build_model(s)
@@ -207,7 +207,8 @@ def test_local_coils_end_on_the_exact_model() -> None:
     the dropped coils' force was measured."""
     s = scenario(*SWAP2, grid=6)  # 36 coils > LOCAL_FACTOR * 8
     model = build_model(s)
-    plan = plan_fast(build_fast(s, model, settings=FastSettings(coils=8)), make_guess(s, model))
+    tr = build_fast(s, model, settings=FastSettings(coils=8))
+    plan = solve_transcription(tr, make_guess(s, model))
     assert_verified(s, plan)
     ex = plan.solver.extra
     assert ex["coils"][0] == 8 and ex["coils"][-1] == model.actuators.count
@@ -217,8 +218,8 @@ def test_local_coils_end_on_the_exact_model() -> None:
 def test_straighten_keeps_pairs_clear() -> None:
     """The straightening of RRT paths keeps every pair clear at every knot and shortens
     a detour."""
-    from fieldplan.fast_solve import _clearances
     from fieldplan.initializers.rrt import straighten_paths
+    from fieldplan.solvers.fast_ipopt import _clearances
 
     s = scenario(*SWAP2)
     n = 51
@@ -243,7 +244,7 @@ def test_retimed_paths_keep_the_paths_and_start_and_stop_at_rest() -> None:
     """One time law for every object: the same geometric paths, the same end points, and
     a standstill at both ends (the finite-difference speed of the first and last step is
     second order in the step, against first order for Algorithm 1's constant speed)."""
-    from fieldplan.fast_solve import retime_paths
+    from fieldplan.solvers.fast_ipopt import retime_paths
 
     n = 101
     s = np.linspace(0.0, 1.0, n)[:, None, None]
@@ -264,7 +265,7 @@ def test_retimed_paths_keep_the_paths_and_start_and_stop_at_rest() -> None:
 def test_allocated_commands_produce_the_forces_the_states_need() -> None:
     """Commands of the warm start: within the bounds, and where the forces are attainable
     the model force of the commands equals ``m_e (v[n+1] - v[n]) / h`` closely."""
-    from fieldplan.fast_solve import allocated_commands, retime_paths
+    from fieldplan.solvers.fast_ipopt import allocated_commands, retime_paths
 
     sc = scenario([[0.0, 0.0875], [0.175, 0.05]], [[0.175, 0.0875], [0.0, 0.05]], grid=8,
                   horizon=2.0)
@@ -291,11 +292,11 @@ def test_allocated_commands_produce_the_forces_the_states_need() -> None:
 def test_duals_of_another_problem_are_not_used() -> None:
     """Multipliers recorded on one grid do not fit another: the warm start then runs
     without them (and still solves)."""
-    from fieldplan.fast_solve import read_duals
     from fieldplan.solve import plan_scenario
+    from fieldplan.solvers.fast_ipopt import read_duals
 
     sc = scenario(*SINGLE)
-    plan = plan_scenario(sc)
+    plan = plan_scenario(sc, method="fast")
     assert plan.duals is not None
     other = sc.with_plan(sample_time=sc.plan.sample_time * 2)
     problem = build_fast(other, build_model(other)).options["_fast"]

@@ -13,7 +13,8 @@ from fieldplan.model import build_model
 from fieldplan.plan import Status
 from fieldplan.scenario import load_scenario
 from fieldplan.solve import make_guess, plan_scenario
-from fieldplan.transcription import Transcription, build_transcription
+from fieldplan.solvers import build_transcription
+from fieldplan.solvers.transcription import Transcription
 from fieldplan.verify import verify_plan
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -8,7 +8,7 @@ import pytest
 from fieldplan import problems
 from fieldplan.model import build_model
 from fieldplan.notation import interleave
-from fieldplan.transcription import build_transcription
+from fieldplan.solvers import build_transcription
 
 
 def _rows(tr, group):

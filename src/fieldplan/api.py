@@ -45,7 +45,7 @@ from .scenario import (
 from .scenario import load_scenario as _load_scenario
 
 if TYPE_CHECKING:
-    from .solve import Progress
+    from .progress import Progress
     from .tracking.run import Run
     from .tracking.settings import Mismatch, TrackSettings
     from .verify import Verdict
@@ -317,7 +317,8 @@ class PlanOptions:
     init
         ``"rrt"`` or ``"linear"`` initialization (Algorithm 1).
     method
-        ``"fast"`` or ``"baseline"`` NLP formulation.
+        ``"auto"`` (the fastest that handles the scenario), ``"fatrop"``, ``"fast"`` or
+        ``"baseline"`` NLP method.
     seed
         Seed of the RRT initializer.
     max_iter

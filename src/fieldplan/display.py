@@ -250,6 +250,6 @@ def progress_display() -> Any:
             return NotebookProgress()
         except ImportError:
             pass
-    from .solve import ProgressPrinter
+    from .progress import ProgressPrinter
 
     return ProgressPrinter()

@@ -22,8 +22,9 @@ from typing import Any
 from .initializers import InitialGuess
 from .model import build_model
 from .plan import Plan, SolverStats, Status
+from .progress import Progress
 from .scenario import Scenario
-from .solve import Progress, plan_scenario
+from .solve import plan_scenario
 
 
 def _attempt_record(name: str, plan: Plan) -> dict[str, Any]:

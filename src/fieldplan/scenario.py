@@ -41,7 +41,7 @@ PRESETS = {"magman": MAGMAN}
 INTEGRATORS = ("rk4", "euler")
 HOLDS = ("force", "command")
 INITS = ("rrt", "linear")
-METHODS = ("fast", "baseline")
+METHODS = ("auto", "fatrop", "fast", "baseline")
 #: Largest number of knots and of actuators along one axis a scenario may ask for.
 MAX_KNOTS = 100_000
 MAX_GRID = 1000
@@ -193,7 +193,9 @@ class PlanSettings:
     seed
         Seed of every random choice (RRT).
     method
-        ``"fast"`` (default) or ``"baseline"`` (eq. 14 as written).
+        ``"auto"`` (default: the fastest method that handles the scenario, see
+        :func:`fieldplan.solvers.choose_backend`), ``"fatrop"``, ``"fast"`` or
+        ``"baseline"`` (eq. 14 as written).
     max_iter
         Iteration limit of the solver.
     time_limit
@@ -212,7 +214,7 @@ class PlanSettings:
     safety_margin: float = 0.002
     init: str = "rrt"
     seed: int = 0
-    method: str = "fast"
+    method: str = "auto"
     max_iter: int = 3000
     time_limit: float | None = None
     tolerance: float = 1e-8
@@ -564,7 +566,11 @@ def _read_platform(
 
 
 def _read_field(r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any]) -> FieldSpec:
-    model = r.get(doc, "field.model", str, fallback=defaults)
+    # without a model (and without a preset that names one) the field is the paper's
+    # system: the Magman monopole model with Magman's constants
+    model = r.get(doc, "field.model", str, fallback=defaults, default="monopole")
+    if model == "monopole" and "model" not in doc and "model" not in defaults:
+        defaults = MAGMAN["field"]
     if model == "monopole":
         r.known(doc, "field", {"model", "c", "b"})
         c = r.positive("field.c", r.get(doc, "field.c", float, fallback=defaults))
@@ -746,7 +752,7 @@ def _read_plan(r: _Reader, doc: Mapping[str, Any]) -> PlanSettings:
         safety_margin=r.get(doc, "plan.safety_margin", float, default=0.002),
         init=r.get(doc, "plan.init", str, default="rrt"),
         seed=r.get(doc, "plan.seed", int, default=0),
-        method=r.get(doc, "plan.method", str, default="fast"),
+        method=r.get(doc, "plan.method", str, default="auto"),
         max_iter=r.get(doc, "plan.max_iter", int, default=3000),
         time_limit=r.get(doc, "plan.time_limit", float, default=None),
         tolerance=r.get(doc, "plan.tolerance", float, default=1e-8),

@@ -1,17 +1,16 @@
-"""Solving the transcribed NLP with CasADi + IPOPT and packaging the result as a Plan.
+"""Planning: the backend for a scenario, the initial guess, the solve, the Plan.
 
-Data flow: ``Scenario -> Model -> Transcription`` and ``Initializer -> InitialGuess``, both
+Data flow: ``Scenario -> Model -> Transcription`` (built by the backend that
+:func:`fieldplan.solvers.choose_backend` picks) and ``Initializer -> InitialGuess``, both
 into :func:`solve_transcription`, which returns an immutable :class:`~fieldplan.plan.Plan`.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -19,8 +18,11 @@ import numpy as np
 from .initializers import InitialGuess, get_initializer, states_from_positions
 from .model import Model, build_model
 from .plan import Plan, SolverStats, Status
+from .progress import Progress, ProgressPrinter
 from .scenario import Scenario
-from .transcription import Transcription, build_transcription
+from .solvers import build_transcription
+from .solvers.ipopt import IterationCallback, ipopt_options
+from .solvers.transcription import Transcription
 
 _STATUS = {
     "Solve_Succeeded": Status.SOLVED,
@@ -31,122 +33,6 @@ _STATUS = {
     "Maximum_CpuTime_Exceeded": Status.TIME_LIMIT,
     "User_Requested_Stop": Status.INTERRUPTED,
 }
-
-
-@dataclass(frozen=True)
-class Progress:
-    """One solver iteration, as shown on the terminal.
-
-    Attributes
-    ----------
-    iteration, objective, infeasibility, elapsed
-        Iteration number, cost, largest constraint violation (scaled), seconds since start.
-    """
-
-    iteration: int
-    objective: float
-    infeasibility: float
-    elapsed: float
-
-
-class ProgressPrinter:
-    """Prints a progress table to a stream (stderr by default), every ``every`` iterations."""
-
-    def __init__(self, stream: TextIO | None = None, every: int = 1) -> None:
-        self.stream = stream or sys.stderr
-        self.every = every
-        self._header = False
-
-    def __call__(self, p: Progress) -> None:
-        if not self._header:
-            print(f"{'iter':>5} {'objective':>13} {'infeas':>10} {'elapsed':>9}", file=self.stream)
-            self._header = True
-        if p.iteration % self.every == 0:
-            print(
-                f"{p.iteration:5d} {p.objective:13.6g} {p.infeasibility:10.2e} {p.elapsed:8.2f}s",
-                file=self.stream,
-                flush=True,
-            )
-
-
-class IterationCallback(ca.Callback):
-    """IPOPT iteration callback: reports progress, keeps the latest iterate, can stop.
-
-    Parameters
-    ----------
-    nx, ng
-        Sizes of the NLP's variables and constraints.
-    violation
-        ``violation(x, g)``: the largest constraint and bound violation, for the display.
-    report
-        Called with a :class:`Progress` at every iteration.
-    should_stop
-        Polled at every iteration; True stops the solve (``User_Requested_Stop``).
-    offset, start
-        Iteration number and ``perf_counter`` time the display starts from (for solves
-        made of several rounds).
-    """
-
-    def __init__(
-        self,
-        nx: int,
-        ng: int,
-        violation: Callable[[np.ndarray, np.ndarray], float],
-        report: Callable[[Progress], None] | None,
-        should_stop: Callable[[], bool] | None,
-        offset: int = 0,
-        start: float | None = None,
-    ) -> None:
-        ca.Callback.__init__(self)
-        self.nx = nx
-        self.ng = ng
-        self.violation = violation
-        self.report = report
-        self.should_stop = should_stop
-        self.offset = offset
-        self.iteration = 0
-        self.start = time.perf_counter() if start is None else start
-        self.last_x: np.ndarray | None = None
-        self.construct("fieldplan_progress", {})
-
-    def get_n_in(self) -> int:
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_name_in(self, i: int) -> str:
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i: int) -> str:
-        return "ret"
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        name = ca.nlpsol_out(i)
-        if name == "f":
-            return ca.Sparsity.scalar()
-        if name in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if name in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg: Any) -> list[int]:
-        x = np.asarray(arg[0]).ravel()
-        g = np.asarray(arg[2]).ravel()
-        self.last_x = x.copy()
-        if self.report is not None:
-            self.report(
-                Progress(
-                    self.offset + self.iteration,
-                    float(arg[1]),
-                    self.violation(x, g),
-                    time.perf_counter() - self.start,
-                )
-            )
-        self.iteration += 1
-        stop = bool(self.should_stop()) if self.should_stop is not None else False
-        return [1 if stop else 0]
 
 
 def make_guess(
@@ -182,23 +68,6 @@ def make_guess(
         init=name,
         time=time.perf_counter() - t0,
     )
-
-
-def ipopt_options(scenario: Scenario) -> dict[str, Any]:
-    """IPOPT options (MUMPS, exact Hessian) from the scenario's settings."""
-    p = scenario.plan
-    opts: dict[str, Any] = {
-        "ipopt.print_level": 0,
-        "ipopt.sb": "yes",
-        "print_time": False,
-        "ipopt.max_iter": p.max_iter,
-        "ipopt.tol": p.tolerance,
-        "ipopt.linear_solver": "mumps",
-        "ipopt.mu_strategy": "adaptive",
-    }
-    if p.time_limit is not None:
-        opts["ipopt.max_wall_time"] = p.time_limit
-    return opts
 
 
 def solve_transcription(
@@ -279,7 +148,7 @@ def solve_transcription(
         actuators=tr.model.actuators.positions,
         objects=objects,
         solver=SolverStats(
-            name=f"ipopt/{tr.method}",
+            name=f"{tr.options.get('solver_name', 'ipopt')}/{tr.method}",
             return_status=rs,
             iterations=iters,
             build_time=tr.build_time + setup,
@@ -338,6 +207,15 @@ def plan_scenario(
     if guess is None:
         guess = make_guess(scenario, model)
     return solve_transcription(tr, guess, progress=progress, should_stop=should_stop)
+
+
+__all__ = [
+    "Progress",
+    "ProgressPrinter",
+    "make_guess",
+    "plan_scenario",
+    "solve_transcription",
+]
 
 
 def nan_to_none(x: float) -> float | None:

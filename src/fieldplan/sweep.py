@@ -79,7 +79,7 @@ class SweepSettings:
     seed
         Seed of the sweep: fixes every scenario's size, kind and own seed.
     method
-        ``"fast"`` or ``"baseline"``.
+        ``"auto"``, ``"fatrop"``, ``"fast"`` or ``"baseline"``.
     kinds
         Kinds of scenario to mix (see :mod:`fieldplan.generate`), in equal numbers.
     radius_range
@@ -108,7 +108,7 @@ class SweepSettings:
     horizon: float = 2.0
     sample_time: float = 0.01
     seed: int = 0
-    method: str = "fast"
+    method: str = "auto"
     kinds: tuple[str, ...] = KINDS
     radius_range: tuple[float, float] | None = None
     init: str | None = None
@@ -503,9 +503,9 @@ def run_sweep(settings: SweepSettings, stream: TextIO | None = sys.stderr) -> Sw
 
 def check_method(method: str) -> None:
     """Raise :class:`InputError` naming ``--method`` if the method's module is missing."""
-    if method == "fast" and importlib.util.find_spec("fieldplan.fast") is None:
+    if method == "fast" and importlib.util.find_spec("fieldplan.solvers.fast_nlp") is None:
         raise InputError(_SOURCE, "--method", "the fast method is not available in this "
-                         "installation (no fieldplan.fast); use --method baseline")
+                         "installation (no fieldplan.solvers.fast_nlp); use --method baseline")
 
 
 def run_jobs(

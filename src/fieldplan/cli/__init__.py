@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, plan_cmds, robust, track
+    from . import bench, info, plan_cmds, robust, track
 
     parser = _Parser(
         prog="fieldplan",
@@ -49,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.register(sub)
     robust.register(sub)
     bench.register(sub)
+    info.register(sub)
     return parser
 
 

@@ -31,7 +31,8 @@ def register(sub: Any) -> None:
     p.add_argument("scenario", help="scenario file (TOML)")
     p.add_argument("-o", "--output", required=True, help="plan file to write (JSON)")
     p.add_argument("--init", choices=INITS, help="initialization (default: the scenario's)")
-    p.add_argument("--method", choices=METHODS, help="NLP formulation (default: fast)")
+    p.add_argument("--method", choices=METHODS,
+                   help="NLP method (default: auto, the fastest that handles the scenario)")
     p.add_argument("--seed", type=int, help="seed of the RRT initializer")
     p.add_argument("--max-iter", type=int, help="solver iteration limit")
     p.add_argument("--time-limit", type=float, help="solver wall-time limit, s")
@@ -122,7 +123,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         plan.save_csv(csv_path)
     verdict = verify_plan(scenario, plan)
     _print_summary(plan, wall)
-    if plan.solver.extra.get("fallback"):
+    if plan.solver.extra.get("backend"):
+        print(f"method      {plan.solver.extra['backend']}")
+    elif plan.solver.extra.get("fallback"):
         print(f"note        {plan.solver.extra['fallback']}")
     winner = plan.solver.extra.get("recovered_by")
     if winner and len(plan.solver.extra.get("attempts", [])) > 1:

@@ -61,7 +61,7 @@ def register(sub: Any) -> None:
     s.add_argument("--sample-time", type=float, default=0.01, help="sample time, s (default 0.01)")
     s.add_argument("--seed", type=int, default=0, help="seed of the sweep (default 0)")
     s.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    s.add_argument("--method", choices=METHODS, default="fast", help="NLP formulation")
+    s.add_argument("--method", choices=METHODS, default="auto", help="NLP method")
     s.add_argument("--init", choices=INITS, help="initialization (default: rrt)")
     s.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS),
                    help="kinds of scenario to mix (default: all)")

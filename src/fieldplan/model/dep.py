@@ -54,13 +54,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 
-from ..scenario import Scenario
 from .actuators import ActuatorArray
+
+if TYPE_CHECKING:  # the model is built from a scenario; it never imports one
+    from ..scenario import Scenario
 
 #: Vacuum permittivity, F/m.
 EPS0 = 8.8541878128e-12

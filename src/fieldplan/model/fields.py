@@ -10,14 +10,16 @@ from __future__ import annotations
 import importlib
 import sys
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from ..scenario import Scenario
 from .actuators import ActuatorArray
 from .bodies import Body, DragMass, Overdamped, PointMass
+
+if TYPE_CHECKING:  # the model is built from a scenario; it never imports one
+    from ..scenario import Scenario
 
 
 @runtime_checkable

@@ -1,6 +1,6 @@
 """The ``fast`` transcription of paper eq. (14): the same NLP, built stage-wise.
 
-The problem solved is the one of :func:`fieldplan.transcription.build_baseline` (same
+The problem solved is the one of :func:`fieldplan.solvers.baseline.build_baseline` (same
 feasible set, same cost ``sum v^2 (+ time_weight T)``, same scaling of the ``X`` and ``V``
 blocks), written so that it is cheap to differentiate and to solve:
 
@@ -15,9 +15,9 @@ blocks), written so that it is cheap to differentiate and to solve:
   derivatives are built once per stage, not for the whole graph.
 - **Coil locality**: :func:`_local_stage_kernel` is the same stage with each ball seeing
   only ``K`` nearby coils (their commands are chosen per stage through the index map, their
-  positions are a constant parameter of the kernel); :mod:`fieldplan.fast_solve` solves
+  positions are a constant parameter of the kernel); :mod:`fieldplan.solvers.fast_ipopt` solves
   with it first and polishes on the exact model.
-- **Pair screening** (:mod:`fieldplan.fast_solve`): collision rows only for pairs that come
+- **Pair screening** (:mod:`fieldplan.solvers.fast_ipopt`): collision rows only for pairs that come
   close in the current iterate; every pair is checked on the solution and the solve is
   repeated, warm-started, with the violated pairs added.
 
@@ -34,9 +34,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .model import Model, MonopoleField, discrete_step
-from .notation import pair_indices
-from .scenario import Scenario
+from ..model import Model, MonopoleField, discrete_step
+from ..notation import pair_indices
+from ..scenario import Scenario
 from .transcription import (
     Scaling,
     Transcription,
@@ -68,10 +68,10 @@ class FastSettings:
         optimum, off by default).
     retime
         Re-time the initial paths with one smooth time law for every object
-        (:func:`fieldplan.fast_solve.retime_paths`).
+        (:func:`fieldplan.solvers.fast_ipopt.retime_paths`).
     allocate
         Start the commands at the allocation of the forces the initial paths need
-        (:func:`fieldplan.fast_solve.allocated_commands`) instead of zero.
+        (:func:`fieldplan.solvers.fast_ipopt.allocated_commands`) instead of zero.
     coils
         Coil locality: first solve with each ball seeing only its ``coils`` nearest coils
         at each stage (chosen on the current iterate), then polish with every coil,
@@ -229,7 +229,7 @@ def _stage_kernel(
         x1 = xk1[sl] * ca.DM(xs)
         body = model.bodies[j]
         if p.hold == "force":
-            me = body.effective_mass
+            me = float(model.effective_masses()[j])
             force = model.field.force_sym(j, x0[0::2], vk)
             _held_force_rows(p.integrator, x0, x1, h, me, force, scaling, j, rows, labels)
         else:
@@ -276,7 +276,7 @@ def _local_stage_kernel(
         sl = slice(j * 2 * d, (j + 1) * 2 * d)
         x0 = xk[sl] * ca.DM(xs)
         x1 = xk1[sl] * ca.DM(xs)
-        me = model.bodies[j].effective_mass
+        me = float(model.effective_masses()[j])
         pos = ca.reshape(q[j * coils * d : (j + 1) * coils * d], d, coils)  # (D, K)
         diff = pos - ca.repmat(x0[0::2], 1, coils)
         r2 = ca.sum1(diff * diff) + float(field_.b[j]) ** 2  # type: ignore[attr-defined]
@@ -577,7 +577,7 @@ class FastProblem:
         return fns, np.concatenate(lbg), np.concatenate(ubg), labels
 
 
-def build_fast(
+def build_fast_problem(
     scenario: Scenario,
     model: Model,
     scaling: Scaling | None = None,
@@ -590,7 +590,7 @@ def build_fast(
     scenario, model
         The problem.
     scaling
-        Units of the NLP (default: :func:`~fieldplan.transcription.default_scaling`).
+        Units of the NLP (default: :func:`~fieldplan.solvers.transcription.default_scaling`).
     settings
         Knobs of the method (default: :class:`FastSettings`).
 
@@ -599,8 +599,9 @@ def build_fast(
     Transcription
         ``nlp`` holds the full problem (every pair, ``f`` and ``g`` only) so that
         ``violation`` checks it all;
-        ``options["_fast"]`` holds the :class:`FastProblem` that :func:`solve_fast` uses,
-        and ``solve`` is bound to :func:`solve_fast`.
+        ``options["_fast"]`` holds the :class:`FastProblem` that
+        :func:`fieldplan.solvers.fast_ipopt.solve_fast` uses (no solve is bound: see
+        :func:`fieldplan.solvers.fast_ipopt.build_fast`).
     """
     t0 = time.perf_counter()
     settings = settings or FastSettings()
@@ -657,17 +658,7 @@ def build_fast(
         options={"_fast": problem, "_functions": fns},
     )
     tr.build_time = time.perf_counter() - t0
-    tr.solve = lambda guess, progress=None, should_stop=None: solve_fast(
-        tr, guess, progress, should_stop
-    )
     return tr
 
 
-def solve_fast(*args: Any, **kwargs: Any) -> Any:
-    """See :func:`fieldplan.fast_solve.solve_fast`."""
-    from .fast_solve import solve_fast as _solve
-
-    return _solve(*args, **kwargs)
-
-
-__all__ = ["FastProblem", "FastSettings", "build_fast", "solve_fast"]
+__all__ = ["FastProblem", "FastSettings", "build_fast_problem"]

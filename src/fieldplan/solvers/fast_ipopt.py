@@ -28,7 +28,7 @@
    the solution (``extra["local_force_error"]``, relative to the peak coil force) and a last
    round with every coil, warm-started from the local solution and its multipliers, makes
    the plan solve the exact model to the IPOPT tolerance.
-4. **IPOPT** with the stage-wise derivatives of :mod:`fieldplan.fast` and MUMPS without
+4. **IPOPT** with the stage-wise derivatives of :mod:`fieldplan.solvers.fast_nlp` and MUMPS without
    its own scaling (``mumps_scaling = 0``, ``mumps_permuting_scaling = 0``), which cuts
    the linear-solver time about four-fold on these KKT systems.
 """
@@ -43,14 +43,14 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .fast import FastProblem, nearest_coils
-from .initializers import InitialGuess, states_from_positions
-from .model import Model
-from .model.allocation import AllocationProblem, DaqpAllocator
-from .model.fields import stacked_gains
-from .notation import pair_indices
-from .scenario import Scenario
-from .solve import IterationCallback
+from ..initializers import InitialGuess, states_from_positions
+from ..model import Model
+from ..model.allocation import AllocationProblem, DaqpAllocator
+from ..model.fields import stacked_gains
+from ..notation import pair_indices
+from ..scenario import Scenario
+from .fast_nlp import FastProblem, FastSettings, build_fast_problem, nearest_coils
+from .ipopt import IterationCallback, ipopt_options
 from .transcription import Transcription
 
 #: Fewest and most knots of the coarse path used for the warm start.
@@ -178,7 +178,7 @@ def allocated_commands(model: Model, states: np.ndarray, horizon: float) -> np.n
     h = horizon / (n - 1)
     pos = states[:, :, 0::2]
     vel = states[:, :, 1::2]
-    me = np.array([b.effective_mass for b in model.bodies])
+    me = model.effective_masses()
     forces = me[None, :, None] * (vel[1:] - vel[:-1]) / h  # (N-1, M, D)
     allocator = DaqpAllocator(AllocationProblem.for_model(model))
     out = np.zeros((n - 1, model.actuators.count))
@@ -251,12 +251,47 @@ def local_force_error(tr: Transcription, z: np.ndarray, slots: np.ndarray) -> fl
 
 def fast_ipopt_options(scenario: Scenario) -> dict[str, Any]:
     """IPOPT options of the fast method (the baseline's, MUMPS without its own scaling)."""
-    from .solve import ipopt_options
-
     opts = ipopt_options(scenario)
     opts["ipopt.mumps_scaling"] = 0
     opts["ipopt.mumps_permuting_scaling"] = 0
     return opts
+
+
+def initial_point(tr: Transcription, guess: InitialGuess) -> tuple[np.ndarray, bool]:
+    """The method's warm start (step 1 above) as a decision vector of ``tr``, and whether
+    it comes from an earlier plan (whose states and commands are kept as they are)."""
+    scenario = tr.scenario
+    settings = tr.options["_fast"].settings
+    positions = guess.states[..., 0::2]
+    from_plan = guess.init.startswith("warm")  # a plan's own states and commands: keep them
+    if scenario.n_objects > 1 and not from_plan:
+        positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
+        if settings.smooth:
+            positions = smooth_paths(scenario, positions)
+    commands = guess.commands
+    if from_plan:
+        states = guess.states
+    else:
+        if settings.retime:
+            positions = retime_paths(positions)
+        states = states_from_positions(positions, guess.horizon)
+        if settings.allocate and tr.model.field.linear_in_command:
+            commands = allocated_commands(tr.model, states, guess.horizon)
+    return np.clip(tr.pack(states, commands, None, guess.horizon), tr.lbx, tr.ubx), from_plan
+
+
+def build_fast(
+    scenario: Scenario,
+    model: Model,
+    settings: FastSettings | None = None,
+) -> Transcription:
+    """The fast method: :func:`~fieldplan.solvers.fast_nlp.build_fast_problem` with
+    :func:`solve_fast` bound as its solve loop."""
+    tr = build_fast_problem(scenario, model, settings=settings)
+    tr.solve = lambda guess, progress=None, should_stop=None: solve_fast(
+        tr, guess, progress, should_stop
+    )
+    return tr
 
 
 def solve_fast(
@@ -271,11 +306,11 @@ def solve_fast(
     Parameters
     ----------
     tr
-        A transcription from :func:`fieldplan.fast.build_fast`.
+        A transcription from :func:`build_fast`.
     guess
         Initial guess (SI units), e.g. from :func:`fieldplan.solve.make_guess`.
     progress
-        Called with a :class:`fieldplan.solve.Progress` at every IPOPT iteration.
+        Called with a :class:`fieldplan.progress.Progress` at every IPOPT iteration.
     should_stop
         Polled at every iteration; True stops the solve (``User_Requested_Stop``).
     solver_options
@@ -302,23 +337,7 @@ def solve_fast(
     for key in ("t_wall_nlp_hess_l", "t_wall_nlp_jac_g", "t_wall_nlp_grad_f", "t_wall_nlp_g"):
         extra[key] = 0.0
 
-    # --- warm start: bent, smoothed, collision-free paths; commands as guessed
-    positions = guess.states[..., 0::2]
-    from_plan = guess.init.startswith("warm")  # a plan's own states and commands: keep them
-    if scenario.n_objects > 1 and not from_plan:
-        positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
-        if settings.smooth:
-            positions = smooth_paths(scenario, positions)
-    commands = guess.commands
-    if from_plan:
-        states = guess.states
-    else:
-        if settings.retime:
-            positions = retime_paths(positions)
-        states = states_from_positions(positions, guess.horizon)
-        if settings.allocate and tr.model.field.linear_in_command:
-            commands = allocated_commands(tr.model, states, guess.horizon)
-    z = np.clip(tr.pack(states, commands, None, guess.horizon), tr.lbx, tr.ubx)
+    z, from_plan = initial_point(tr, guess)
     extra["warm_start_time"] = time.perf_counter() - start
 
     all_pairs = pair_indices(scenario.n_objects)
@@ -437,7 +456,7 @@ def record_duals(
     ``x`` ``(n_z,)`` bound multipliers; ``stage`` ``(N-1, R)`` multipliers of the stage rows
     (in the kernel's row order); ``pairs`` ``(P, 2)`` the constrained pairs and ``collision``
     ``(N-1, P)`` their multipliers at knots ``1..N-1``; ``goal`` the disc-goal rows. All in
-    the NLP's scaling (:class:`~fieldplan.transcription.Scaling`).
+    the NLP's scaling (:class:`~fieldplan.solvers.transcription.Scaling`).
     """
     n = problem.layout.n
     keys = _row_keys(problem.row_labels(pairs))
@@ -483,17 +502,3 @@ def read_duals(
     keys = _row_keys(problem.row_labels(pairs))
     values = np.concatenate([stage.ravel(), coll.ravel(), goal])
     return lam_x, dict(zip(keys, values, strict=True)), pairs
-
-
-def plan_fast(
-    tr: Transcription,
-    guess: InitialGuess,
-    *,
-    progress: Callable[[Any], None] | None = None,
-    should_stop: Callable[[], bool] | None = None,
-) -> Any:
-    """Solve a fast transcription and package the result as a :class:`~fieldplan.plan.Plan`
-    (the same as :func:`fieldplan.solve.solve_transcription`, which calls ``tr.solve``)."""
-    from .solve import solve_transcription
-
-    return solve_transcription(tr, guess, progress=progress, should_stop=should_stop)

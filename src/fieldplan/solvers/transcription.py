@@ -1,4 +1,4 @@
-"""Transcription of the planning problem into a nonlinear program: paper eq. (14).
+"""What every NLP method of paper eq. (14) shares: the scaled decision vector and its map back.
 
 The decision vector is made of named blocks, all in scaled units (see :class:`Scaling`):
 
@@ -16,8 +16,6 @@ goal are variable bounds.
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,9 +23,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .model import Model, discrete_step
-from .notation import interleave, pair_indices
-from .scenario import Scenario
+from ..model import Model
+from ..notation import interleave
+from ..scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -56,7 +54,7 @@ class Scaling:
 def default_scaling(scenario: Scenario, model: Model | None = None) -> Scaling:
     """Scaling from the platform: positions in pitches, velocities in pitches per 0.1 s,
     forces in units of the peak force of one actuator (``ForceField.force_scale``)."""
-    from .model import build_model
+    from ..model import build_model
 
     s_p = scenario.platform.pitch
     model = model or build_model(scenario)
@@ -222,161 +220,6 @@ def _state_bounds(scenario: Scenario, scaling: Scaling, n: int) -> tuple[np.ndar
     return lo / xs, hi / xs
 
 
-def build_baseline(
-    scenario: Scenario, model: Model, scaling: Scaling | None = None
-) -> Transcription:
-    """Eq. (14) as written: forces as variables, ``u = F(x, v)`` as equality constraints,
-    every pair constrained at every knot, all in one SX expression graph."""
-    t0 = time.perf_counter()
-    scaling = scaling or default_scaling(scenario, model)
-    p = scenario.plan
-    n, m, d, a = p.n_knots, scenario.n_objects, scenario.dim, model.actuators.count
-    blocks = _Blocks()
-    blocks.add("X", n * m * 2 * d)
-    blocks.add("U", (n - 1) * m * d)
-    blocks.add("V", (n - 1) * a)
-    if p.free_time:
-        blocks.add("T", 1)
-    z = ca.SX.sym("z", blocks.total)
-    xs = ca.DM(scaling.state_scale(d))
-    X = [
-        [z[blocks.offsets["X"] + (k * m + j) * 2 * d + np.arange(2 * d)] for j in range(m)]
-        for k in range(n)
-    ]
-    U = [
-        [z[blocks.offsets["U"] + (k * m + j) * d + np.arange(d)] for j in range(m)]
-        for k in range(n - 1)
-    ]
-    V = [z[blocks.offsets["V"] + k * a + np.arange(a)] for k in range(n - 1)]
-    if p.free_time:
-        horizon = z[blocks.offsets["T"]]
-        h = horizon / (n - 1)
-    else:
-        horizon = p.horizon
-        h = p.sample_time
-
-    # per-object Functions for the force (eq. 20) and the discrete step (eq. 12)
-    ps = ca.SX.sym("p", d)
-    vs = ca.SX.sym("v", a)
-    xsym = ca.SX.sym("x", 2 * d)
-    us = ca.SX.sym("u", d)
-    hs = ca.SX.sym("h")
-    force_fn, step_fn = [], []
-    for j in range(m):
-        fj = model.field.force_sym(j, ps, vs)
-        force_fn.append(ca.Function(f"F{j}", [ps, vs], [fj]))
-        body = model.bodies[j]
-        if p.hold == "force":
-            nxt = discrete_step(lambda s, body=body: body.derivative(s, us), xsym, hs, p.integrator)
-            step_fn.append(ca.Function(f"f{j}", [xsym, us, hs], [nxt]))
-        else:
-
-            def rhs(s: Any, j: int = j, body: Any = body) -> Any:
-                return body.derivative(s, model.field.force_sym(j, s[0::2], vs))
-
-            nxt = discrete_step(rhs, xsym, hs, p.integrator)
-            step_fn.append(ca.Function(f"f{j}", [xsym, vs, hs], [nxt]))
-
-    g: list[Any] = []
-    lbg: list[float] = []
-    ubg: list[float] = []
-    labels: list[tuple[str, int, tuple[int, ...]]] = []
-
-    def add(expr: Any, lo: float, hi: float, label: tuple[str, int, tuple[int, ...]]) -> None:
-        k = expr.numel()
-        g.append(expr)
-        lbg.extend([lo] * k)
-        ubg.extend([hi] * k)
-        labels.extend([label] * k)
-
-    pairs = pair_indices(m)
-    for k in range(n - 1):
-        for j in range(m):
-            x_si = X[k][j] * xs
-            u_si = U[k][j] * scaling.force[j]
-            inp = u_si if p.hold == "force" else V[k]
-            nxt = step_fn[j](x_si, inp, h)
-            add(X[k + 1][j] - nxt / xs, 0.0, 0.0, ("dynamics", k, (j,)))
-            f_model = force_fn[j](X[k][j][0::2] * scaling.position, V[k])
-            add(U[k][j] - f_model / scaling.force[j], 0.0, 0.0, ("force", k, (j,)))
-    for k in range(1, n):
-        for kk, ll in pairs:
-            dmin = scenario.objects[kk].radius + scenario.objects[ll].radius + p.safety_margin
-            diff = (X[k][kk][0::2] - X[k][ll][0::2]) * scaling.position
-            add(ca.sumsqr(diff) / dmin**2 - 1.0, 0.0, math.inf, ("collision", k, (kk, ll)))
-    for k in range(1, n):
-        for j in range(m):
-            pos = X[k][j][0::2] * scaling.position
-            for i, ob in enumerate(scenario.obstacles):
-                add(obstacle_constraint(ob, pos, scenario.objects[j].radius + p.safety_margin),
-                    0.0, math.inf, ("obstacle", k, (j, i)))
-    for j, o in enumerate(scenario.objects):
-        if o.goal_tolerance > 0:
-            diff = X[n - 1][j][0::2] * scaling.position - ca.DM(o.goal)
-            add(ca.sumsqr(diff) / o.goal_tolerance**2, -math.inf, 1.0, ("goal", n - 1, (j,)))
-
-    cost = ca.sumsqr(z[blocks.slice("V")])
-    if p.free_time:
-        cost = cost + p.time_weight * horizon
-
-    lbx, ubx = _variable_bounds(scenario, model, scaling, blocks, n)
-    tr = Transcription(
-        scenario=scenario,
-        model=model,
-        scaling=scaling,
-        blocks=blocks,
-        nlp={"x": z, "f": cost, "g": ca.vertcat(*g)},
-        lbx=lbx,
-        ubx=ubx,
-        lbg=np.array(lbg),
-        ubg=np.array(ubg),
-        labels=labels,
-        method="baseline",
-        n_knots=n,
-        forces_as_variables=True,
-        pairs=pairs,
-    )
-    tr.build_time = time.perf_counter() - t0
-    return tr
-
-
-#: Exponent of the smooth super-ellipsoid that stands for a box obstacle.
-BOX_EXPONENT = 8
-
-
-def obstacle_constraint(obstacle: Any, position: Any, clearance: float) -> Any:
-    """A smooth expression that is ``>= 0`` when an object of the given clearance (its
-    radius plus the margin) centered at ``position`` keeps clear of the obstacle.
-
-    A disc (sphere): ``|p - c|^2 / (R + clearance)^2 - 1``. A box: outside the
-    super-ellipsoid ``sum_i ((p_i - c_i) / a_i)^8 = 1`` with ``a_i = (h_i + clearance)
-    D^(1/8)``, which contains the box grown by the clearance (its corners lie on it), so
-    the constraint is conservative near the corners and exact at the faces' centers.
-    """
-    if obstacle.shape == "disc":
-        diff = position - ca.DM(obstacle.center)
-        return ca.sumsqr(diff) / (obstacle.radius + clearance) ** 2 - 1.0
-    lo = np.asarray(obstacle.lower)
-    hi = np.asarray(obstacle.upper)
-    c = (lo + hi) / 2
-    dim = len(lo)
-    a = ((hi - lo) / 2 + clearance) * dim ** (1.0 / BOX_EXPONENT)
-    terms = [((position[i] - c[i]) / a[i]) ** BOX_EXPONENT for i in range(dim)]
-    return sum(terms[1:], terms[0]) - 1.0
-
-
-def fast_supports(scenario: Scenario) -> str | None:
-    """Why the fast method cannot take a scenario (None when it can)."""
-    if scenario.field.model != "monopole":
-        return f"field model {scenario.field.model!r}"
-    bodies = {o.body for o in scenario.objects} - {"rolling", "point"}
-    if bodies:
-        return f"{', '.join(sorted(bodies))} bodies"
-    if scenario.obstacles:
-        return "obstacles"
-    return None
-
-
 def _variable_bounds(
     scenario: Scenario, model: Model, scaling: Scaling, blocks: _Blocks, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -393,22 +236,3 @@ def _variable_bounds(
         lbx[blocks.slice("T")] = max(p.max_horizon * 1e-3, 1e-6)
         ubx[blocks.slice("T")] = p.max_horizon
     return lbx, ubx
-
-
-def build_transcription(
-    scenario: Scenario, model: Model, method: str | None = None
-) -> Transcription:
-    """Build the NLP for ``method`` (default: the scenario's ``plan.method``)."""
-    method = method or scenario.plan.method
-    if method == "baseline":
-        return build_baseline(scenario, model)
-    if method == "fast":
-        reason = fast_supports(scenario)
-        if reason is not None:  # the fast formulation exploits what these lack
-            tr = build_baseline(scenario, model)
-            tr.options["fallback"] = f"the fast method does not handle {reason} yet: baseline"
-            return tr
-        from .fast import build_fast
-
-        return build_fast(scenario, model)
-    raise ValueError(f"unknown method {method!r}")

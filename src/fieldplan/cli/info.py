@@ -1,0 +1,59 @@
+"""``fieldplan info``: the versions and paths in use (solvers, BLASFEO, compile cache)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    """Add the ``info`` subcommand."""
+    p = sub.add_parser("info", help="versions and paths in use: CasADi, IPOPT, FATROP, "
+                       "BLASFEO and its target, the compile cache")
+    p.set_defaults(func=cmd_info)
+
+
+def solver_info() -> list[tuple[str, str]]:
+    """``(name, value)`` rows: what the planner uses on this machine."""
+    import casadi as ca
+
+    from .. import __version__
+    from ..solvers import blasfeo
+    from ..solvers.compiled import cache_dir, opt_level
+
+    state = blasfeo.ensure_loaded(quiet=True)  # before has_nlpsol loads the FATROP plugin
+    casadi_dir = Path(ca.__file__).resolve().parent
+    rows = [
+        ("fieldplan", f"{__version__} ({Path(__file__).resolve().parent.parent})"),
+        ("python", sys.version.split()[0]),
+        ("casadi", f"{ca.CasadiMeta.version()} ({casadi_dir})"),
+        ("ipopt", "plugin present" if ca.has_nlpsol("ipopt") else "missing"),
+    ]
+    fatrop = sorted(casadi_dir.glob("libfatrop.so.*"))
+    rows.append(("fatrop", (fatrop[-1].name.removeprefix("libfatrop.so.") if fatrop else "?")
+                 + (" (plugin present)" if ca.has_nlpsol("fatrop") else " (no plugin)")))
+    ca.load_nlpsol("fatrop")  # FATROP's plugin links BLASFEO: see which one it got
+    mapped = blasfeo.in_use()
+    record = blasfeo.build_record()
+    if state.tuned:
+        rows.append(("blasfeo", f"0.1.4.2 for {state.target}, built at install time in "
+                     f"{record.get('build_seconds', '?')} s ({state.path})"))
+    else:
+        rows.append(("blasfeo", f"CasADi's generic copy ({state.note})"))
+    ok = state.tuned and mapped == [state.path]
+    rows.append(("blasfeo in use", ", ".join(mapped) + (" (checked)" if ok else "")))
+    folder = cache_dir()
+    libs = sorted(folder.glob("fatrop_*.so")) if folder.exists() else []
+    size = sum(p.stat().st_size for p in libs) / 1e6
+    rows.append(("compile cache", f"{folder} ({len(libs)} compiled shapes, {size:.0f} MB; "
+                 f"kernels compiled with {opt_level()})"))
+    return rows
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Print :func:`solver_info`."""
+    for name, value in solver_info():
+        print(f"{name:<15} {value}")
+    return 0

@@ -1,0 +1,225 @@
+"""The solver layer: NLP methods of paper eq. (14) and their solvers, one module each.
+
+========== ============================================ ===============================
+method     formulation                                  solver
+========== ============================================ ===============================
+``fatrop`` stage-wise, compiled per-stage kernels       FATROP (BLASFEO for this CPU)
+           (:mod:`.fatrop`)
+``fast``   no force variables, mapped per-stage         IPOPT + MUMPS
+           kernels, pair screening, coil locality
+           (:mod:`.fast_nlp`, :mod:`.fast_ipopt`)
+``baseline`` eq. (14) as written (:mod:`.baseline`)     IPOPT + MUMPS
+========== ============================================ ===============================
+
+Each method is a :class:`Backend` that declares what it supports (:class:`Capabilities`);
+:func:`choose_backend` takes the first of :data:`BACKENDS` (fastest first) that supports a
+scenario, or the one asked for, and says which and why. This package imports the model,
+the scenario, the initializers and the plan; nothing in it imports the planner
+(:mod:`fieldplan.solve`) or anything above.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from typing import Protocol
+
+from ..model import Model
+from ..scenario import Scenario
+from .transcription import Transcription
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a backend handles.
+
+    Attributes
+    ----------
+    holds, integrators
+        ``plan.hold`` and ``plan.integrator`` values.
+    fields, bodies
+        Field models (``[field] model``) and bodies (``[[objects]] body``); ``"*"``: any.
+    obstacles, free_time
+        Static obstacles, a free final time.
+    warm_duals
+        A primal-dual warm start from an earlier plan's multipliers (else primal only).
+    """
+
+    holds: frozenset[str]
+    integrators: frozenset[str]
+    fields: frozenset[str]
+    bodies: frozenset[str]
+    obstacles: bool
+    free_time: bool
+    warm_duals: bool
+
+    def refuses(self, scenario: Scenario) -> str | None:
+        """Why a scenario is out of these capabilities (None when it is in)."""
+        p = scenario.plan
+        if p.hold not in self.holds:
+            return f"hold = {p.hold!r}"
+        if p.integrator not in self.integrators:
+            return f"integrator = {p.integrator!r}"
+        if "*" not in self.fields and scenario.field.model not in self.fields:
+            return f"field model {scenario.field.model!r}"
+        bodies = {o.body for o in scenario.objects} - self.bodies
+        if "*" not in self.bodies and bodies:
+            return f"{', '.join(sorted(bodies))} bodies"
+        if scenario.obstacles and not self.obstacles:
+            return "obstacles"
+        if p.free_time and not self.free_time:
+            return "a free final time"
+        return None
+
+
+class Backend(Protocol):
+    """An NLP method with its solver.
+
+    ``build(scenario, model)`` returns a :class:`~.transcription.Transcription` whose
+    ``solve`` (or, without one, ``nlpsol`` with IPOPT) the planner runs.
+    """
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def capabilities(self) -> Capabilities: ...
+
+    def unavailable(self) -> str | None:
+        """Why the backend cannot run on this machine (None when it can)."""
+
+    def build(self, scenario: Scenario, model: Model) -> Transcription: ...
+
+
+_ALL = frozenset({"force", "command"})
+_INTEGRATORS = frozenset({"rk4", "euler"})
+
+
+@dataclass(frozen=True)
+class FatropBackend:
+    """The ``fatrop`` method (:mod:`.fatrop`)."""
+
+    name: str = "fatrop"
+    capabilities: Capabilities = Capabilities(
+        _ALL, _INTEGRATORS, frozenset({"monopole"}), frozenset({"rolling", "point"}),
+        obstacles=False, free_time=False, warm_duals=False,
+    )
+
+    def unavailable(self) -> str | None:
+        import casadi as ca
+
+        from . import blasfeo
+
+        blasfeo.ensure_loaded(quiet=True)  # before anything loads the FATROP plugin
+        if not ca.has_nlpsol("fatrop"):
+            return "this CasADi has no FATROP plugin"
+        if shutil.which("cc") is None and shutil.which("gcc") is None:
+            return "no C compiler for its kernels"
+        return None
+
+    def build(self, scenario: Scenario, model: Model) -> Transcription:
+        from .fatrop import build_fatrop
+
+        return build_fatrop(scenario, model)
+
+
+@dataclass(frozen=True)
+class FastBackend:
+    """The ``fast`` method (:mod:`.fast_nlp`, :mod:`.fast_ipopt`)."""
+
+    name: str = "fast"
+    capabilities: Capabilities = Capabilities(
+        _ALL, _INTEGRATORS, frozenset({"monopole"}), frozenset({"rolling", "point"}),
+        obstacles=False, free_time=True, warm_duals=True,
+    )
+
+    def unavailable(self) -> str | None:
+        return None
+
+    def build(self, scenario: Scenario, model: Model) -> Transcription:
+        from .fast_ipopt import build_fast
+
+        return build_fast(scenario, model)
+
+
+@dataclass(frozen=True)
+class BaselineBackend:
+    """The ``baseline`` method (:mod:`.baseline`): everything eq. (14) can state."""
+
+    name: str = "baseline"
+    capabilities: Capabilities = Capabilities(
+        _ALL, _INTEGRATORS, frozenset({"*"}), frozenset({"*"}),
+        obstacles=True, free_time=True, warm_duals=False,
+    )
+
+    def unavailable(self) -> str | None:
+        return None
+
+    def build(self, scenario: Scenario, model: Model) -> Transcription:
+        from .baseline import build_baseline
+
+        return build_baseline(scenario, model)
+
+
+#: Every backend, the fastest first (measured: ``benchmarks/README.md``).
+BACKENDS: tuple[Backend, ...] = (FatropBackend(), FastBackend(), BaselineBackend())
+
+
+def backend_named(name: str) -> Backend:
+    """The backend of a method name."""
+    for b in BACKENDS:
+        if b.name == name:
+            return b
+    raise ValueError(f"unknown method {name!r}")
+
+
+def choose_backend(scenario: Scenario, method: str | None = None) -> tuple[Backend, str]:
+    """The backend for a scenario and a sentence saying which and why.
+
+    ``method`` (default: the scenario's ``plan.method``) is ``"auto"`` for the fastest that
+    supports the scenario, or a method name; a named method that cannot take the scenario
+    falls back to the next one down the list that can, and the sentence says so.
+    """
+    method = method or scenario.plan.method
+    start = 0 if method == "auto" else BACKENDS.index(backend_named(method))
+    skipped: list[str] = []
+    for b in BACKENDS[start:]:
+        why = b.capabilities.refuses(scenario) or b.unavailable()
+        if why is None:
+            if method == "auto":
+                note = f"method {b.name} (the fastest that handles this scenario"
+                note += f"; {'; '.join(skipped)})" if skipped else ")"
+            elif skipped:
+                note = f"method {b.name} ({'; '.join(skipped)})"
+            else:
+                note = f"method {b.name} (as asked)"
+            return b, note
+        skipped.append(f"{b.name} does not handle {why}")
+    raise ValueError(f"no method handles this scenario: {'; '.join(skipped)}")
+
+
+def build_transcription(
+    scenario: Scenario, model: Model, method: str | None = None
+) -> Transcription:
+    """The NLP of the backend :func:`choose_backend` picks, with its choice recorded in
+    ``options["backend"]`` (and ``options["fallback"]`` when it is not the one asked for)."""
+    backend, note = choose_backend(scenario, method)
+    tr = backend.build(scenario, model)
+    tr.options["backend"] = note
+    asked = method or scenario.plan.method
+    if asked not in ("auto", backend.name):
+        tr.options["fallback"] = note
+    return tr
+
+
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BaselineBackend",
+    "Capabilities",
+    "FastBackend",
+    "FatropBackend",
+    "backend_named",
+    "build_transcription",
+    "choose_backend",
+]

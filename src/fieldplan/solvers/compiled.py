@@ -1,0 +1,175 @@
+"""Generated C code, compiled once and reused while its inputs are unchanged.
+
+A compiled NLP is keyed by what its code depends on (the *shape* of the problem: sizes,
+field model, body, integrator, hold, formulation version, CasADi version); the scenario's
+values (coil positions, field constants, masses, radii, sample time, goals) are parameters
+of the code, so another scenario of the same shape reuses the library. Libraries live in
+the compile cache, ``$FIELDPLAN_CACHE`` or ``$XDG_CACHE_HOME/fieldplan`` (default
+``~/.cache/fieldplan``), folder ``kernels/``. A file lock keeps two processes from
+compiling the same key at once; a library is written under a temporary name and renamed.
+
+The generated entry points ``nlp_g`` and ``nlp_jac_g`` get a prologue (:data:`GUARD`) that
+lets the caller stop a solve from outside (Ctrl-C, a time limit) by making the next
+evaluation fail, and that keeps the last iterate at which the Jacobian was evaluated (an
+accepted iterate) with a count of them, so progress can be shown from another thread.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Optimization level of the generated code (``$FIELDPLAN_KERNEL_OPT`` overrides it, e.g.
+#: ``-O0`` to compile about five times faster for slower evaluation: see
+#: ``benchmarks/README.md``). It is part of the library's key.
+DEFAULT_OPT = "-O1"
+
+
+def opt_level() -> str:
+    """The optimization flag kernels are compiled with."""
+    return os.environ.get("FIELDPLAN_KERNEL_OPT", DEFAULT_OPT)
+
+
+def cache_dir() -> Path:
+    """The compile cache's folder of compiled NLPs."""
+    root = os.environ.get("FIELDPLAN_CACHE")
+    if root:
+        base = Path(root)
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        base = (Path(xdg) if xdg else Path.home() / ".cache") / "fieldplan"
+    return base / "kernels"
+
+
+def shape_key(*parts: object) -> str:
+    """A short stable key of the shape description ``parts``."""
+    text = "|".join(repr(p) for p in parts)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+#: C prologue added to the generated file. ``fieldplan_stop`` is set by a signal handler
+#: or by the caller (through ctypes); ``fieldplan_deadline`` is a ``CLOCK_MONOTONIC`` time
+#: (the clock of Python's ``time.monotonic``), 0 for none.
+GUARD = r"""
+#include <string.h>
+#include <time.h>
+#include <signal.h>
+CASADI_SYMBOL_EXPORT volatile sig_atomic_t fieldplan_stop = 0;
+CASADI_SYMBOL_EXPORT double fieldplan_deadline = 0.0;
+CASADI_SYMBOL_EXPORT long fieldplan_iterations = 0;
+CASADI_SYMBOL_EXPORT casadi_real fieldplan_last_x[FIELDPLAN_NX];
+static int fieldplan_check(void) {
+  if (fieldplan_stop) return 1;
+  if (fieldplan_deadline > 0) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    if ((double) t.tv_sec + 1e-9 * (double) t.tv_nsec > fieldplan_deadline) {
+      fieldplan_stop = 2;
+      return 1;
+    }
+  }
+  return 0;
+}
+"""
+
+_ENTRY = "CASADI_SYMBOL_EXPORT int {name}(const casadi_real** arg, casadi_real** res, " \
+    "casadi_int* iw, casadi_real* w, int mem){{"
+
+
+def add_guard(source: str, nx: int) -> str:
+    """``source`` with :data:`GUARD` and the checks at the entries of ``nlp_g`` and
+    ``nlp_jac_g`` (the latter also records the iterate)."""
+    first = source.index("CASADI_SYMBOL_EXPORT int ")
+    head = GUARD.replace("FIELDPLAN_NX", str(nx))
+    out = source[:first] + head + source[first:]
+    g_entry = _ENTRY.format(name="nlp_g")
+    j_entry = _ENTRY.format(name="nlp_jac_g")
+    if g_entry not in out or j_entry not in out:
+        raise RuntimeError("generated code without the expected nlp_g / nlp_jac_g entries")
+    out = out.replace(g_entry, g_entry + "\n  if (fieldplan_check()) return 1;", 1)
+    record = (
+        "\n  if (fieldplan_check()) return 1;"
+        f"\n  if (arg[0]) memcpy(fieldplan_last_x, arg[0], {nx} * sizeof(casadi_real));"
+        "\n  fieldplan_iterations++;"
+    )
+    return out.replace(j_entry, j_entry + record, 1)
+
+
+@dataclass(frozen=True)
+class CompiledLibrary:
+    """A compiled NLP in the cache.
+
+    Attributes
+    ----------
+    path
+        The shared library.
+    key
+        Its shape key.
+    compiled
+        True when this call generated and compiled it (a cache miss).
+    generate_time, compile_time
+        Seconds spent writing the C code and compiling it (0 on a hit).
+    """
+
+    path: Path
+    key: str
+    compiled: bool
+    generate_time: float
+    compile_time: float
+
+
+def compiled_library(
+    key: str, generate: Callable[[Path], None], nx: int, log: Callable[[str], None] | None = None
+) -> CompiledLibrary:
+    """The library of ``key``, generating (``generate(c_file)``) and compiling it on a miss.
+
+    Raises
+    ------
+    RuntimeError
+        When no C compiler is found or compiling fails (the caller falls back).
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    key = f"{key}{opt_level().replace('-', '_')}"
+    lib = folder / f"fatrop_{key}.so"
+    if lib.exists():
+        return CompiledLibrary(lib, key, False, 0.0, 0.0)
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
+    with open(folder / f"fatrop_{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if lib.exists():  # another process compiled it meanwhile
+            return CompiledLibrary(lib, key, False, 0.0, 0.0)
+        with tempfile.TemporaryDirectory(prefix="fieldplan-kernels-") as tmp:
+            src = Path(tmp) / f"fatrop_{key}.c"
+            t0 = time.perf_counter()
+            generate(src)
+            src.write_text(add_guard(src.read_text(), nx))
+            t1 = time.perf_counter()
+            if log is not None:
+                log(f"compiling the FATROP kernels for this problem shape ({key}) ...")
+            out = Path(tmp) / lib.name
+            proc = subprocess.run(
+                [cc, opt_level(), "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
+                capture_output=True,
+                text=True,
+            )
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling the FATROP kernels failed: {proc.stderr[-300:]}")
+            t2 = time.perf_counter()
+            tmp_lib = folder / f".{lib.name}.{os.getpid()}"
+            shutil.copyfile(out, tmp_lib)
+            os.replace(tmp_lib, lib)
+    return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
+
+
+__all__ = ["CompiledLibrary", "cache_dir", "compiled_library", "shape_key"]

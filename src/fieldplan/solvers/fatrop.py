@@ -1,0 +1,669 @@
+"""The ``fatrop`` method: paper eq. (14) stage by stage, solved by FATROP.
+
+FATROP is an interior-point solver that factorizes the KKT system of an optimal control
+problem stage by stage (a Riccati recursion on dense stage blocks, BLASFEO underneath)
+instead of the general sparse LDL (MUMPS) that IPOPT uses. It needs the problem in its
+stage form:
+
+- variables ``w = [x_0, v_0, x_1, v_1, ..., x_{N-1}]`` with ``x_k`` the scaled states of
+  every object (``nx = M 2D``) and ``v_k`` the commands (``nu = A``);
+- constraints stage by stage, ``[x_{k+1} - Phi(x_k, v_k), path_k]``: the explicit step
+  (eq. 12) and the stage's path rows, the collision rows of eq. (24) at knot ``k``
+  (every pair; knot 0 is fixed) and, at the last knot, the disc goals;
+- the structure given explicitly (``structure_detection = "manual"``: nx, nu, ng per knot).
+
+``Phi`` is the point mass' step under the field: with ``hold = "force"`` the force
+``G(p_k)^T v_k`` (eq. 20) is held over the step, for which RK4 is exact
+(``p + h q + h^2/2 F/m_e``, ``q + h F/m_e``) and Euler explicit; with ``hold = "command"``
+RK4 (or Euler) of ``x' = f(x, G(x)^T v)``.
+
+**Derivatives are per-stage kernels** (value, Jacobian and Lagrangian Hessian of one stage,
+:func:`fieldplan.solvers.fast_nlp._make_kernel`), mapped over the horizon and summed into the global
+sparse matrices with constant index maps. They are written as C (CasADi's code
+generator) and compiled once per *shape* (:mod:`fieldplan.solvers.compiled`): the
+scenario's values are the parameter vector ``p`` (:func:`parameters`), so a new scenario of
+the same size, field, body, integrator and hold reuses the compiled library. The library
+holds the functions CasADi's FATROP interface calls (``nlp_f``, ``nlp_g``, ``nlp_grad_f``,
+``nlp_jac_g``, ``nlp_hess_l``) and is loaded by ``nlpsol(..., "fatrop", path)``.
+
+FATROP runs in a worker thread (CasADi releases the GIL), so the calling thread shows
+progress, honours Ctrl-C / ``should_stop`` and the time limit; a stop makes the next
+evaluation fail and the last accepted iterate is returned. A FATROP solve that fails is
+retried with IPOPT (the fast method), and the plan says so.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..initializers import InitialGuess
+from ..model import Model
+from ..notation import pair_indices
+from ..progress import Progress
+from ..scenario import Scenario
+from . import blasfeo
+from .compiled import CompiledLibrary, compiled_library, shape_key
+from .fast_ipopt import initial_point, solve_fast
+from .fast_nlp import _apply, _gather, _Kernel, _make_kernel, _scatter_matrix, build_fast_problem
+from .transcription import Scaling, Transcription
+
+#: Version of the formulation: part of the compile-cache key.
+FORMULATION = 1
+
+
+# ----------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class Shape:
+    """What the compiled code depends on.
+
+    Attributes
+    ----------
+    n_knots, n_objects, dim, n_actuators
+        ``N, M, D, A``.
+    hold, integrator
+        As in the scenario's plan settings.
+    disc_goals
+        Objects with a goal disc (their rows are path rows of the last knot).
+    """
+
+    n_knots: int
+    n_objects: int
+    dim: int
+    n_actuators: int
+    hold: str
+    integrator: str
+    disc_goals: tuple[int, ...]
+
+    @classmethod
+    def of(cls, scenario: Scenario, model: Model) -> Shape:
+        """The shape of a scenario."""
+        p = scenario.plan
+        return cls(
+            n_knots=p.n_knots,
+            n_objects=scenario.n_objects,
+            dim=scenario.dim,
+            n_actuators=model.actuators.count,
+            hold=p.hold,
+            integrator=p.integrator,
+            disc_goals=tuple(j for j, o in enumerate(scenario.objects) if o.goal_tolerance > 0),
+        )
+
+    @property
+    def nx(self) -> int:
+        """States of one knot, ``M 2D``."""
+        return self.n_objects * 2 * self.dim
+
+    @property
+    def n_pairs(self) -> int:
+        """``M (M - 1) / 2``."""
+        return self.n_objects * (self.n_objects - 1) // 2
+
+    @property
+    def n_params(self) -> int:
+        """Length of the parameter vector (:func:`parameters`)."""
+        m, d, a = self.n_objects, self.dim, self.n_actuators
+        return d * a + 3 * m + 3 + self.n_pairs + (d + 1) * len(self.disc_goals)
+
+    def key(self) -> str:
+        """The compile-cache key."""
+        return shape_key("fatrop", FORMULATION, ca.CasadiMeta.version(), self)
+
+
+def parameters(scenario: Scenario, model: Model, scaling: Scaling) -> np.ndarray:
+    """The parameter vector ``p`` of a scenario: actuator positions ``(A, D)`` row by row,
+    ``c (M)``, ``b (M)``, effective masses ``(M)``, ``h``, ``s_p``, ``s_v``, the smallest
+    center distance of every pair ``r_k + r_l + r_eps (P)``, then per disc goal its center
+    ``(D)`` and tolerance."""
+    field_ = model.field
+    r = scenario.radii()
+    dmin = [r[k] + r[q] + scenario.plan.safety_margin for k, q in pair_indices(scenario.n_objects)]
+    goals = []
+    for o in scenario.objects:
+        if o.goal_tolerance > 0:
+            goals.extend([*o.goal, o.goal_tolerance])
+    return np.concatenate(
+        [
+            model.actuators.positions.ravel(),
+            np.asarray(getattr(field_, "c"), dtype=np.float64),
+            np.asarray(getattr(field_, "b"), dtype=np.float64),
+            model.effective_masses(),
+            [scenario.plan.sample_time, scaling.position, scaling.velocity],
+            dmin,
+            goals,
+        ]
+    ).astype(float)
+
+
+@dataclass(frozen=True)
+class _Params:
+    """The parts of the symbolic parameter vector."""
+
+    coils: Any  # (D, A)
+    c: Any
+    b: Any
+    me: Any
+    h: Any
+    s_p: Any
+    s_v: Any
+    dmin: Any
+    goal: Any  # (D, G)
+    goal_tol: Any
+
+
+def _split(p: Any, s: Shape) -> _Params:
+    m, d, a, npair, ng = s.n_objects, s.dim, s.n_actuators, s.n_pairs, len(s.disc_goals)
+    i = 0
+
+    def take(n: int) -> Any:
+        nonlocal i
+        out = p[i : i + n]
+        i += n
+        return out
+
+    coils = ca.reshape(take(d * a), d, a)
+    c, b, me = take(m), take(m), take(m)
+    h, s_p, s_v = take(1), take(1), take(1)
+    dmin = take(npair)
+    gl = ca.reshape(take((d + 1) * ng), d + 1, ng) if ng else ca.SX(d + 1, 0)
+    return _Params(coils, c, b, me, h, s_p, s_v, dmin, gl[:d, :], gl[d, :])
+
+
+# -------------------------------------------------------------------- kernels
+
+
+def _force(q: _Params, j: int, pos: Any, v: Any, a: int) -> Any:
+    """Eq. (19)-(20): ``sum_k c (X_k - p) / (|p - X_k|^2 + b^2)^3 v_k`` on object ``j``."""
+    diff = q.coils - ca.repmat(pos, 1, a)
+    r2 = ca.sum1(diff * diff) + q.b[j] ** 2
+    wgt = q.c[j] / r2**3
+    return ca.mtimes(diff, (wgt * v.T).T)
+
+
+def _step(s: Shape, q: _Params, x: Any, v: Any) -> Any:
+    """``Phi(x, v)`` in scaled units: one step of every object (eq. 12)."""
+    d, a = s.dim, s.n_actuators
+    h = q.h
+    out = []
+    for j in range(s.n_objects):
+        blk = x[j * 2 * d : (j + 1) * 2 * d]
+        pos = blk[0::2] * q.s_p
+        vel = blk[1::2] * q.s_v
+        if s.hold == "force":
+            acc = _force(q, j, pos, v, a) / q.me[j]
+            if s.integrator == "rk4":  # exact for a held force
+                pos1, vel1 = pos + h * vel + h * h / 2 * acc, vel + h * acc
+            else:
+                pos1, vel1 = pos + h * vel, vel + h * acc
+        else:
+
+            def rhs(pv: Any, j: int = j) -> Any:
+                return ca.vertcat(pv[d:], _force(q, j, pv[:d], v, a) / q.me[j])
+
+            y = ca.vertcat(pos, vel)
+            if s.integrator == "rk4":
+                k1 = rhs(y)
+                k2 = rhs(y + h / 2 * k1)
+                k3 = rhs(y + h / 2 * k2)
+                k4 = rhs(y + h * k3)
+                y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            else:
+                y = y + h * rhs(y)
+            pos1, vel1 = y[:d], y[d:]
+        for ax in range(d):
+            out.append(pos1[ax] / q.s_p)
+            out.append(vel1[ax] / q.s_v)
+    return ca.vertcat(*out)
+
+
+def _kernels(s: Shape) -> tuple[_Kernel, _Kernel | None, _Kernel | None]:
+    """Stage (dynamics), knot (collisions) and last-knot (disc goals) kernels."""
+    nx, a, d = s.nx, s.n_actuators, s.dim
+    p = ca.SX.sym("p", s.n_params)
+    q = _split(p, s)
+    xk, vk, xk1 = ca.SX.sym("xk", nx), ca.SX.sym("vk", a), ca.SX.sym("xk1", nx)
+    stage = _make_kernel("fp_stage", ca.vertcat(xk, vk, xk1), xk1 - _step(s, q, xk, vk), p)
+    x = ca.SX.sym("x", nx)
+    coll = None
+    if s.n_pairs:
+        rows = []
+        for i, (k, m_) in enumerate(pair_indices(s.n_objects)):
+            diff = (x[k * 2 * d : (k + 1) * 2 * d : 2] - x[m_ * 2 * d : (m_ + 1) * 2 * d : 2])
+            rows.append(ca.sumsqr(diff * q.s_p) / q.dmin[i] ** 2 - 1.0)  # eq. (24)
+        coll = _make_kernel("fp_coll", x, ca.vertcat(*rows), p)
+    goal = None
+    if s.disc_goals:
+        rows = []
+        for i, j in enumerate(s.disc_goals):
+            diff = x[j * 2 * d : (j + 1) * 2 * d : 2] * q.s_p - q.goal[:, i]
+            rows.append(ca.sumsqr(diff) / q.goal_tol[i] ** 2)
+        goal = _make_kernel("fp_goal", x, ca.vertcat(*rows), p)
+    return stage, coll, goal
+
+
+# ------------------------------------------------------------------- assembly
+
+
+@dataclass(frozen=True)
+class StageLayout:
+    """Index maps of FATROP's variable and constraint order.
+
+    Attributes
+    ----------
+    shape
+        The problem's shape.
+    n_w, n_g
+        Numbers of variables and constraint rows.
+    ng
+        Path rows of each knot (``N``).
+    """
+
+    shape: Shape
+    n_w: int
+    n_g: int
+    ng: tuple[int, ...]
+
+    @classmethod
+    def of(cls, s: Shape) -> StageLayout:
+        n = s.n_knots
+        ng = [0] + [s.n_pairs] * (n - 2) + [s.n_pairs + len(s.disc_goals)]
+        if n < 2:
+            raise ValueError("at least two knots")
+        n_w = n * s.nx + (n - 1) * s.n_actuators
+        return cls(s, n_w, (n - 1) * s.nx + sum(ng), tuple(ng))
+
+    def x_index(self, k: np.ndarray) -> np.ndarray:
+        """``(len(k), nx)`` positions of the states of knots ``k`` in ``w``."""
+        s = self.shape
+        return (np.asarray(k) * (s.nx + s.n_actuators))[:, None] + np.arange(s.nx)[None, :]
+
+    def v_index(self, k: np.ndarray) -> np.ndarray:
+        """``(len(k), A)`` positions of the commands of stages ``k`` in ``w``."""
+        s = self.shape
+        base = np.asarray(k) * (s.nx + s.n_actuators) + s.nx
+        return base[:, None] + np.arange(s.n_actuators)[None, :]
+
+    def row_starts(self) -> np.ndarray:
+        """``(N,)`` first row of each knot's block ``[dynamics, path]``."""
+        s = self.shape
+        sizes = [s.nx + self.ng[k] for k in range(s.n_knots - 1)] + [self.ng[-1]]
+        return np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+
+    def bounds_g(self) -> tuple[np.ndarray, np.ndarray]:
+        """``lbg, ubg``: dynamics = 0, collisions >= 0, disc goals <= 1."""
+        s = self.shape
+        lbg, ubg = np.zeros(self.n_g), np.zeros(self.n_g)
+        starts = self.row_starts()
+        n = s.n_knots
+        for k in range(1, n):
+            c0 = starts[k] + (s.nx if k < n - 1 else 0)
+            ubg[c0 : c0 + s.n_pairs] = np.inf
+        if s.disc_goals:
+            g0 = starts[n - 1] + s.n_pairs
+            lbg[g0 : g0 + len(s.disc_goals)] = -np.inf
+            ubg[g0 : g0 + len(s.disc_goals)] = 1.0
+        return lbg, ubg
+
+    def from_fast(self, tr: Transcription) -> np.ndarray:
+        """``(n_w,)``: the index in the fast method's decision vector ``z`` of each entry
+        of ``w`` (both hold the same scaled states and commands)."""
+        s = self.shape
+        n = s.n_knots
+        out = np.empty(self.n_w, dtype=np.int64)
+        ox, ov = tr.blocks.offsets["X"], tr.blocks.offsets["V"]
+        knots = np.arange(n)
+        out[self.x_index(knots).ravel()] = (ox + knots[:, None] * s.nx + np.arange(s.nx)).ravel()
+        st = np.arange(n - 1)
+        a = s.n_actuators
+        out[self.v_index(st).ravel()] = (ov + st[:, None] * a + np.arange(a)).ravel()
+        return out
+
+
+def _nlp_functions(s: Shape) -> list[ca.Function]:
+    """The functions CasADi's FATROP interface evaluates, with the names and inputs it
+    expects, assembled from the per-stage kernels."""
+    lay = StageLayout.of(s)
+    n, nx = s.n_knots, s.nx
+    stage_k, coll_k, goal_k = _kernels(s)
+    w = ca.MX.sym("x", lay.n_w)
+    p = ca.MX.sym("p", s.n_params)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", lay.n_g)
+    starts = lay.row_starts()
+    st = np.arange(n - 1)
+    groups: list[tuple[_Kernel, np.ndarray, np.ndarray]] = [
+        (stage_k, st[:, None] * (nx + s.n_actuators) + np.arange(2 * nx + s.n_actuators),
+         starts[:-1]),
+    ]
+    if coll_k is not None:
+        knots = np.arange(1, n)
+        offs = starts[1:] + np.where(knots < n - 1, nx, 0)
+        groups.append((coll_k, lay.x_index(knots), offs))
+    if goal_k is not None:
+        groups.append((goal_k, lay.x_index(np.array([n - 1])),
+                       np.array([starts[n - 1] + s.n_pairs])))
+    g_parts, g_rows, gp_parts = [], [], []
+    jv, jr, jc, hv, hr, hc = [], [], [], [], [], []
+    for k, var_index, row0 in groups:
+        count = var_index.shape[0]
+        wk = _gather(w, var_index)
+        g_parts.append(ca.vec(_apply(k.value, count, [wk, p])))
+        rows_local = row0[:, None] + np.arange(k.n_rows)[None, :]
+        g_rows.append(rows_local.ravel())
+        # d(lam^T g)/dp, for the interface's nlp_grad (the multipliers of p)
+        ws, qs = k.value.sx_in()
+        ls = ca.SX.sym("lam", k.n_rows)
+        vjp = ca.Function(f"{k.value.name()}_gp", [ws, ls, qs],
+                          [ca.jtimes(k.value(ws, qs), qs, ls, True)])
+        gp_parts.append(ca.sum2(_apply(vjp, count, [wk, _gather(lam_g, rows_local), p])))
+        jv.append(ca.vec(_apply(k.jac, count, [wk, p])))
+        jr.append((row0[:, None] + k.jac_rows[None, :]).ravel())
+        jc.append(var_index[:, k.jac_cols].ravel())
+        if len(k.hess_rows):
+            lam = _gather(lam_g, rows_local)
+            vals = ca.vec(_apply(k.hess, count, [wk, lam, p]))
+            a_, b_ = var_index[:, k.hess_rows].ravel(), var_index[:, k.hess_cols].ravel()
+            off = np.flatnonzero(a_ != b_)
+            # the interface wants the whole symmetric matrix: each off-diagonal entry twice
+            hv.append(ca.vertcat(vals, vals[off.tolist()]))
+            hr.append(np.concatenate([a_, b_[off]]))
+            hc.append(np.concatenate([b_, a_[off]]))
+    order = np.argsort(np.concatenate(g_rows), kind="stable")
+    g = ca.vertcat(*g_parts)[order.tolist()]
+    vi = lay.v_index(st).ravel()
+    f = ca.sumsqr(w[vi.tolist()])
+    grad_f = ca.MX.zeros(lay.n_w)
+    grad_f[vi.tolist()] = 2 * w[vi.tolist()]
+    jsp, js = _scatter_matrix(lay.n_g, lay.n_w, np.concatenate(jr), np.concatenate(jc))
+    jac = ca.MX(jsp, ca.mtimes(js, ca.vertcat(*jv)))
+    hv.append(ca.repmat(2 * lam_f, len(vi), 1))
+    hr.append(vi)
+    hc.append(vi)
+    hsp, hs = _scatter_matrix(lay.n_w, lay.n_w, np.concatenate(hr), np.concatenate(hc))
+    hess = ca.MX(hsp, ca.mtimes(hs, ca.vertcat(*hv)))
+    grad_l = lam_f * grad_f + ca.mtimes(jac.T, lam_g)
+    grad_p = sum(gp_parts[1:], gp_parts[0])
+    xp = [w, p]
+    lag_in = [w, p, lam_f, lam_g]
+    lag_names = ["x", "p", "lam_f", "lam_g"]
+    return [
+        ca.Function("nlp_grad", lag_in, [f, g, grad_l, grad_p], lag_names,
+                    ["f", "g", "grad_gamma_x", "grad_gamma_p"]),
+        ca.Function("nlp", xp, [f, g], ["x", "p"], ["f", "g"]),
+        ca.Function("nlp_f", xp, [f], ["x", "p"], ["f"]),
+        ca.Function("nlp_g", xp, [g], ["x", "p"], ["g"]),
+        ca.Function("nlp_grad_f", xp, [grad_f], ["x", "p"], ["grad_f_x"]),
+        ca.Function("nlp_jac_g", xp, [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+        ca.Function("nlp_hess_l", lag_in, [grad_l, hess], lag_names,
+                    ["grad_gamma_x", "hess_gamma_x_x"]),
+    ]
+
+
+def _generate(s: Shape) -> Callable[[Path], None]:
+    def write(path: Path) -> None:
+        cg = ca.CodeGenerator(path.name, {"with_header": False})
+        for fn in _nlp_functions(s):
+            cg.add(fn)
+        cg.generate(str(path.parent) + "/")
+
+    return write
+
+
+def compiled_nlp(
+    s: Shape, log: Callable[[str], None] | None = None
+) -> CompiledLibrary:
+    """The compiled library of a shape, from the cache or compiled now."""
+    return compiled_library(s.key(), _generate(s), StageLayout.of(s).n_w, log)
+
+
+# ----------------------------------------------------------------------- solve
+
+#: FATROP's barrier start from a fresh initial guess and from an earlier plan.
+MU_INIT = 1e-1
+MU_WARM = 1e-4
+
+
+def solver_options(s: Shape, scenario: Scenario, warm: bool) -> dict[str, Any]:
+    """``nlpsol`` options of the FATROP interface."""
+    lay = StageLayout.of(s)
+    n = s.n_knots
+    inner: dict[str, Any] = {
+        "print_level": 0,
+        "max_iter": scenario.plan.max_iter,
+        "tol": scenario.plan.tolerance,
+        "mu_init": MU_WARM if warm else MU_INIT,
+    }
+    if warm:
+        inner["bound_push"] = 1e-6
+    return {
+        "structure_detection": "manual",
+        "nx": [s.nx] * n,
+        "nu": [s.n_actuators] * (n - 1) + [0],
+        "ng": list(lay.ng),
+        "N": n - 1,
+        "expand": False,
+        "print_time": False,
+        "calc_lam_p": False,
+        "fatrop": inner,
+    }
+
+
+def load_solver(lib: CompiledLibrary, opts: dict[str, Any]) -> tuple[ca.Function, bool]:
+    """The FATROP solver of a compiled library with ``opts``, and whether it came from the
+    cache.
+
+    CasADi's FATROP interface spends most of its set-up checking the block structure
+    (``FatropInterface::blocksparsity``: 8 s of 9 s for eight balls, N = 201); the set-up
+    solver is therefore saved beside the library (``Function.save``, keyed by the options)
+    and loaded (0.6 s) by later runs of the same shape and options.
+    """
+    path = lib.path.with_name(f"{lib.path.stem}_{shape_key(sorted(opts.items()))}.casadi")
+    if path.exists():
+        try:
+            return ca.Function.load(str(path)), True
+        except RuntimeError:  # unreadable (another CasADi, a torn file): set up anew
+            pass
+    solver = ca.nlpsol("fieldplan_fatrop", "fatrop", str(lib.path), opts)
+    tmp = path.with_name(f".{path.name}.{threading.get_ident()}")
+    try:
+        solver.save(str(tmp))
+        tmp.replace(path)
+    except (OSError, RuntimeError):
+        tmp.unlink(missing_ok=True)
+    return solver, False
+
+
+class _Guard:
+    """The stop flag, deadline, iteration count and last iterate of a loaded library."""
+
+    def __init__(self, path: Path, n_w: int) -> None:
+        lib = ctypes.CDLL(str(path))  # the handle CasADi opened: the same globals
+        self.stop = ctypes.c_int.in_dll(lib, "fieldplan_stop")
+        self.deadline = ctypes.c_double.in_dll(lib, "fieldplan_deadline")
+        self.iterations = ctypes.c_long.in_dll(lib, "fieldplan_iterations")
+        self._x = (ctypes.c_double * n_w).in_dll(lib, "fieldplan_last_x")
+        self.lib = lib
+
+    def reset(self, deadline: float | None) -> None:
+        self.stop.value = 0
+        self.iterations.value = 0
+        self.deadline.value = float(deadline) if deadline else 0.0
+
+    def last_x(self) -> np.ndarray:
+        return np.ctypeslib.as_array(self._x).copy()
+
+
+@dataclass
+class FatropSolve:
+    """One FATROP solve's outcome: ``w``, status, iterations, timings."""
+
+    w: np.ndarray
+    status: str
+    iterations: int
+    stats: dict[str, Any]
+
+
+def run_fatrop(
+    solver: ca.Function,
+    guard: _Guard,
+    args: dict[str, Any],
+    *,
+    deadline: float | None,
+    on_iteration: Callable[[int, np.ndarray], None] | None,
+    should_stop: Callable[[], bool] | None,
+) -> FatropSolve:
+    """Run ``solver(**args)`` in a worker thread, watching it from this one."""
+    guard.reset(deadline)
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["res"] = solver(**args)
+        except RuntimeError as exc:  # an evaluation refused by the guard, or FATROP failed
+            box["error"] = str(exc)
+
+    th = threading.Thread(target=work, name="fieldplan-fatrop", daemon=True)
+    th.start()
+    seen = 0
+    while th.is_alive():
+        th.join(0.005)
+        if should_stop is not None and should_stop():
+            guard.stop.value = 1
+        it = int(guard.iterations.value)
+        if on_iteration is not None and it > seen:
+            seen = it
+            on_iteration(it, guard.last_x())
+    stats = dict(solver.stats())
+    iters = int(stats.get("iter_count", guard.iterations.value))
+    why = int(guard.stop.value)
+    if why:
+        status = "Maximum_WallTime_Exceeded" if why == 2 else "User_Requested_Stop"
+        w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
+        return FatropSolve(w, status, iters, stats)
+    if "res" not in box:
+        return FatropSolve(guard.last_x(), "Fatrop_Error", iters, stats)
+    w = np.asarray(box["res"]["x"]).ravel()
+    if stats.get("success"):
+        status = "Solve_Succeeded"
+    elif iters >= int(args.get("_max_iter", 10**9)):
+        status = "Maximum_Iterations_Exceeded"
+    else:
+        status = f"Fatrop_{stats.get('unified_return_status', 'failed')}"
+    return FatropSolve(w, status, iters, stats)
+
+
+def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
+    """The FATROP method's transcription.
+
+    The fast method's :class:`~fieldplan.solvers.transcription.Transcription` (same scaled
+    variables, bounds, checks and unpacking) with FATROP's solve loop bound to it.
+    """
+    t0 = time.perf_counter()
+    tr = build_fast_problem(scenario, model)
+    tr.method = "fatrop"
+    tr.options["solver_name"] = "fatrop"
+    shape = Shape.of(scenario, model)
+    tr.options["_fatrop_shape"] = shape
+    tr.build_time += time.perf_counter() - t0 - tr.build_time
+    tr.solve = lambda guess, progress=None, should_stop=None: solve_fatrop(
+        tr, guess, progress, should_stop
+    )
+    return tr
+
+
+def solve_fatrop(
+    tr: Transcription,
+    guess: InitialGuess,
+    progress: Callable[[Any], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[np.ndarray, str, int, dict[str, Any]]:
+    """Solve with FATROP from the fast method's warm start; IPOPT if FATROP fails."""
+    start = time.perf_counter()
+    scenario = tr.scenario
+    shape: Shape = tr.options["_fatrop_shape"]
+    lay = StageLayout.of(shape)
+    extra: dict[str, Any] = {}
+    state = blasfeo.ensure_loaded(quiet=progress is None)
+    extra["blasfeo"] = {"tuned": state.tuned, "target": state.target, "note": state.note}
+
+    def log(msg: str) -> None:
+        if progress is not None:
+            import sys
+
+            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
+
+    lib = compiled_nlp(shape, log)
+    extra["compile_time"] = lib.compile_time + lib.generate_time
+    extra["compiled"] = lib.compiled
+    extra["kernel_cache"] = str(lib.path)
+    t1 = time.perf_counter()
+    z0, from_plan = initial_point(tr, guess)
+    extra["warm_start_time"] = time.perf_counter() - t1
+    perm = lay.from_fast(tr)
+    w0 = z0[perm]
+    lbw, ubw = tr.lbx[perm], tr.ubx[perm]
+    lbg, ubg = lay.bounds_g()
+    pv = parameters(scenario, tr.model, tr.scaling)
+    t2 = time.perf_counter()
+    opts = solver_options(shape, scenario, warm=from_plan)
+    solver, extra["solver_from_cache"] = load_solver(lib, opts)
+    guard = _Guard(lib.path, lay.n_w)
+    extra["setup_time"] = time.perf_counter() - t2
+    extra["blasfeo_in_use"] = blasfeo.in_use()
+    tl = scenario.plan.time_limit
+    deadline = time.monotonic() + max(tl - (time.perf_counter() - start), 0.0) if tl else None
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+
+    def on_iteration(it: int, w: np.ndarray) -> None:
+        if progress is None:
+            return
+        z = w[inverse]
+        obj = float(np.sum(z[tr.blocks.slice("V")] ** 2))
+        progress(Progress(it, obj, tr.violation(z), time.perf_counter() - start))
+
+    args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": pv}
+    res = run_fatrop(
+        solver, guard, args, deadline=deadline,
+        on_iteration=on_iteration if progress is not None else None, should_stop=should_stop,
+    )
+    fst = res.stats.get("fatrop", {}) if isinstance(res.stats.get("fatrop"), dict) else {}
+    extra["fatrop_time"] = {
+        "search_direction": float(fst.get("compute_sd_time", math.nan)),
+        "evaluation": float(sum(v for k, v in fst.items() if k.startswith("eval_")
+                                and k.endswith("_time"))),
+        "total": float(fst.get("time_total", math.nan)),
+    }
+    z = res.w[inverse]
+    status, iterations = res.status, res.iterations
+    extra["fatrop_status"] = status
+    if status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded"):
+        # FATROP failed: IPOPT (the fast method) from the same warm start, logged
+        log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
+        extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
+        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop)
+        iterations += it2
+        extra.update({f"ipopt_{k}": v for k, v in fx.items() if not k.startswith("_")})
+        tr.options["solver_name"] = "fatrop+ipopt"
+    return z, status, iterations, extra
+
+
+__all__ = [
+    "Shape",
+    "StageLayout",
+    "build_fatrop",
+    "compiled_nlp",
+    "parameters",
+    "solve_fatrop",
+]
