@@ -1,0 +1,61 @@
+"""``fieldplan view``: an interactive HTML page of a plan (and a run of it)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+EXIT_OK = 0
+
+_DESCRIPTION = """\
+Write one self-contained HTML file that shows PLAN.json (and RUN.json, a run of it from
+'fieldplan track') moving: the actuators shaded by their command, every object to scale with
+its planned path, trail, start and goal, the closest pair with its clearance; a time slider,
+play/pause (space), one sample back/on (left/right arrows), speed 0.25x-4x; the forces, the
+minimum clearance and (with a run) the position error against time. With a run: planned and
+executed positions, camera measurements, contacts, saturated steps, the envelope of several
+runs. The file opens offline in any browser and makes no network request.
+"""
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``view`` subcommand to the main parser's subparsers."""
+    p = subparsers.add_parser(
+        "view",
+        help="write an interactive HTML view of a plan (and a run)",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("plan", metavar="PLAN.json", help="plan file written by 'fieldplan plan'")
+    p.add_argument(
+        "run", metavar="RUN.json", nargs="?", help="run file of that plan ('fieldplan track')"
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="VIEW.html",
+        help="page to write (default: the plan's name with .html, beside it)",
+    )
+    p.set_defaults(func=run_view)
+
+
+def run_view(args: argparse.Namespace) -> int:
+    """Execute the ``view`` subcommand; returns the exit code."""
+    from ..viewer import load_view, write_view
+
+    out = Path(args.output) if args.output else Path(args.plan).with_suffix(".html")
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise InputError(str(out), None, "-o needs a file ending in .html")
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(str(out), None, f"folder {str(folder)!r} does not exist")
+    data = load_view(args.plan, args.run)
+    size = write_view(out, data)
+    print(
+        f"fieldplan view: wrote {out} ({size / 1e6:.2f} MB); open it in a browser", file=sys.stderr
+    )
+    return EXIT_OK
