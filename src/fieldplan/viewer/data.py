@@ -205,7 +205,8 @@ def read_run(
 
 
 def _shape_words(shape: Sequence[int]) -> str:
-    return f"{shape[1]} objects, {shape[0]} samples, {shape[2] // 2}D"
+    m = shape[1]
+    return f"{m} object{'s' if m != 1 else ''}, {shape[0]} samples, {shape[2] // 2}D"
 
 
 def replan_times(doc: Any, source: str, times: np.ndarray) -> list[float]:
