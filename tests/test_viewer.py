@@ -85,7 +85,9 @@ def test_clearance_series_of_one_object_has_no_pair():
 
 def test_cli_writes_one_self_contained_page(files, capsys):
     out = files / "four.html"
-    assert main(["view", str(files / "four.json"), str(files / "four_run.json"), "-o", str(out)]) == 0
+    assert (
+        main(["view", str(files / "four.json"), str(files / "four_run.json"), "-o", str(out)]) == 0
+    )
     html = out.read_text(encoding="utf-8")
     assert "wrote" in capsys.readouterr().err
     # nothing to fetch: no src/href attributes, no URL to load, a CSP that forbids requests

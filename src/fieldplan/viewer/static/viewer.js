@@ -56,13 +56,14 @@
   const S = { t: t0, playing: false, speed: 1, sel: -1, coils: run ? 'run' : 'plan', last: 0 };
   const $ = function (id) { return document.getElementById(id); };
 
-  /** Sample index i and fraction f with times[i] + f (times[i+1] - times[i]) = t. */
+  /** Sample index i and fraction f in [0, 1) with times[i] + f (times[i+1] - times[i]) = t
+   * (f = 1 only at the end). */
   function locate(t) {
     if (!(t > t0)) return [0, 0];
     if (t >= T1) return [N - 2, 1];
     let lo = 0, hi = N - 1;
     const guess = Math.floor((t - t0) / (T1 - t0) * (N - 1));
-    if (guess >= 0 && guess < N - 1 && times[guess] <= t && t <= times[guess + 1]) {
+    if (guess >= 0 && guess < N - 1 && times[guess] <= t && t < times[guess + 1]) {
       lo = guess; hi = guess + 1;
     }
     while (hi - lo > 1) {
@@ -824,10 +825,12 @@
   $('step-back').addEventListener('click', function () { step(-1); this.blur(); });
   $('step-forward').addEventListener('click', function () { step(1); this.blur(); });
   slider.addEventListener('input', function () { setTime(slider.value); });
-  $('speed').addEventListener('change', function () { S.speed = Number(this.value); });
+  $('speed').addEventListener('change', function () { S.speed = Number(this.value); this.blur(); });
   if (run) {
     $('coils-label').hidden = false;
-    $('coils').addEventListener('change', function () { S.coils = this.value; request(); });
+    $('coils').addEventListener('change', function () {
+      S.coils = this.value; this.blur(); request();
+    });
   }
   document.addEventListener('keydown', function (e) {
     if (e.target && e.target.tagName === 'SELECT') return;
