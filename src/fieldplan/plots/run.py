@@ -6,7 +6,9 @@
   grey band (paper Fig. 5).
 - :func:`plot_run`: both side by side, optionally saved.
 - :func:`animate_run`: the balls moving over the coil grid, each coil shaded by its command,
-  planned paths faint behind; GIF (matplotlib's PillowWriter) or MP4 (where ffmpeg exists).
+  planned paths faint behind; GIF (matplotlib's PillowWriter) or MP4 (matplotlib's ffmpeg
+  writer, pointed at the ffmpeg binary of the pinned ``imageio-ffmpeg`` wheel: no system
+  ffmpeg is needed).
 
 Any workspace dimension and actuator layout: in 3D the figures show the x-y projection (and
 say so in their titles), an explicit actuator list (no grid) is drawn as it is, and static
@@ -158,11 +160,29 @@ def plot_run(run: Any, path: str | Path | None = None) -> Figure:
     return fig
 
 
-def mp4_available() -> bool:
-    """True when matplotlib can write MP4 (ffmpeg is installed)."""
-    from matplotlib import animation
+def ffmpeg_path() -> str | None:
+    """The ffmpeg binary for MP4: ``imageio-ffmpeg``'s (its ``IMAGEIO_FFMPEG_EXE`` variable,
+    else the binary its wheel ships), else matplotlib's ``animation.ffmpeg_path`` where that
+    program exists; ``None`` when there is none."""
+    import shutil
 
-    return bool(animation.writers.is_available("ffmpeg"))
+    import matplotlib
+
+    try:
+        import imageio_ffmpeg
+
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+        if exe and shutil.which(exe):
+            return str(exe)
+    except (ImportError, RuntimeError):
+        pass
+    found = shutil.which(str(matplotlib.rcParams["animation.ffmpeg_path"]))
+    return found
+
+
+def mp4_available() -> bool:
+    """True when an MP4 can be written (see :func:`ffmpeg_path`)."""
+    return ffmpeg_path() is not None
 
 
 def animate_run(
@@ -176,7 +196,8 @@ def animate_run(
 
     The run's samples (100 per second at ``Ts = 10 ms``) are subsampled to about ``fps``
     frames per second, so a GIF of a 2 s run has ~50 frames of ``size * dpi`` pixels.
-    ``.gif`` is written with PillowWriter, ``.mp4`` with ffmpeg (ValueError when missing).
+    ``.gif`` is written with PillowWriter, ``.mp4`` with matplotlib's ffmpeg writer and the
+    binary of :func:`ffmpeg_path` (ValueError when there is none).
     """
     from matplotlib import animation
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -185,7 +206,8 @@ def animate_run(
     suffix = path.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ValueError(f"animation must be .gif or .mp4, not {suffix!r}")
-    if suffix == ".mp4" and not mp4_available():
+    ffmpeg = ffmpeg_path() if suffix == ".mp4" else None
+    if suffix == ".mp4" and ffmpeg is None:
         raise ValueError("MP4 needs ffmpeg, which is not installed; write a .gif")
     times = np.asarray(run.times)
     ts = float(times[1] - times[0]) if len(times) > 1 else 1.0
@@ -234,7 +256,12 @@ def animate_run(
     fps_out: Any = 1.0 / (step * ts)  # matplotlib takes a float, its stubs say int
     if suffix == ".gif":
         writer: Any = animation.PillowWriter(fps=fps_out)
+        anim.save(str(path), writer=writer, dpi=dpi)
     else:
-        writer = animation.FFMpegWriter(fps=fps_out)
-    anim.save(str(path), writer=writer, dpi=dpi)
+        import matplotlib
+
+        # the writer reads the binary's path from rcParams when it starts
+        with matplotlib.rc_context({"animation.ffmpeg_path": ffmpeg}):
+            writer = animation.FFMpegWriter(fps=fps_out)
+            anim.save(str(path), writer=writer, dpi=dpi)
     return len(frames)
