@@ -270,15 +270,17 @@
     // actuators, shaded by their command over the current step
     const cmd = S.coils === 'run' && run ? run.cmd : plan.cmd;
     const base = step * A, cr = meta.coilRadius * v.s, scale = (lut.length - 1) / (cmdHi - cmdLo);
-    c.lineWidth = d; c.strokeStyle = '#8a8a8a';
+    const outline = new Path2D();
     for (let k = 0; k < A; k++) {
       let q = Math.round((cmd[base + k] - cmdLo) * scale);
       q = q < 0 ? 0 : q >= lut.length ? lut.length - 1 : q;
+      const x = v.X(act[k * DIM + ax]), y = v.Y(act[k * DIM + ay]);
       c.fillStyle = lut[q];
-      c.beginPath();
-      circle(c, v.X(act[k * DIM + ax]), v.Y(act[k * DIM + ay]), cr);
-      c.fill(); c.stroke();
+      c.beginPath(); circle(c, x, y, cr); c.fill();
+      circle(outline, x, y, cr);
     }
+    c.lineWidth = d; c.strokeStyle = '#8a8a8a';
+    c.stroke(outline);
     c.drawImage(this.layer, 0, 0);
     const exe = run ? run.pos : plan.pos;
     // trails: where each object has been so far (executed with a run)
@@ -453,7 +455,8 @@
     this.el.hidden = false;
     this.canvas = this.el.querySelector('canvas');
     this.ctx = this.canvas.getContext('2d');
-    this.layer = document.createElement('canvas');
+    this.layer = this.canvas;  // drawn once per change; the cursor is an element on top
+    this.cursor = this.el.querySelector('.cursor');
     this.title = title; this.unit = unit; this.series = series;
     this.dpr = 1;
   }
@@ -461,10 +464,11 @@
     const r = this.canvas.getBoundingClientRect(), d = window.devicePixelRatio || 1;
     this.canvas.width = Math.max(1, Math.round(r.width * d));
     this.canvas.height = Math.max(1, Math.round(r.height * d));
-    this.layer.width = this.canvas.width; this.layer.height = this.canvas.height;
     this.dpr = d;
     this.left = 48 * d; this.right = this.canvas.width - 8 * d;
     this.top = 18 * d; this.bottom = this.canvas.height - 18 * d;
+    this.cursor.style.top = (this.top / d) + 'px';
+    this.cursor.style.height = ((this.bottom - this.top) / d) + 'px';
   };
   TimePlot.prototype.tx = function (t) {
     return this.left + (t - t0) / (T1 - t0) * (this.right - this.left);
@@ -585,12 +589,11 @@
     c.textAlign = 'start'; c.textBaseline = 'alphabetic';
   };
   TimePlot.prototype.draw = function (t) {
-    const c = this.ctx, d = this.dpr;
-    c.clearRect(0, 0, this.canvas.width, this.canvas.height);
-    c.drawImage(this.layer, 0, 0);
-    const x = this.tx(t);
-    c.strokeStyle = '#111'; c.lineWidth = 1.5 * d;
-    c.beginPath(); c.moveTo(x, this.top); c.lineTo(x, this.bottom); c.stroke();
+    const x = this.tx(t) / this.dpr;
+    if (x !== this.cursorX) {
+      this.cursorX = x;
+      this.cursor.style.transform = 'translateX(' + x.toFixed(2) + 'px)';
+    }
   };
   TimePlot.prototype.timeAt = function (clientX) {
     const r = this.canvas.getBoundingClientRect();
@@ -895,7 +898,13 @@
           else {
             const sorted = cost.slice().sort(function (x, y) { return x - y; });
             const span = (stamps[stamps.length - 1] - stamps[0]) / 1000;
+            const gaps = [];
+            for (let q = 1; q < stamps.length; q++) gaps.push(stamps[q] - stamps[q - 1]);
+            gaps.sort(function (x, y) { return x - y; });
+            const gapMedian = gaps[Math.floor(gaps.length / 2)];
             resolve({ frames: frames, fps: (stamps.length - 1) / span,
+              intervalMsMedian: gapMedian,
+              late: gaps.filter(function (g) { return g > 1.5 * gapMedian; }).length,
               drawMsMean: cost.reduce(function (x, y) { return x + y; }, 0) / cost.length,
               drawMsP95: sorted[Math.floor(0.95 * (sorted.length - 1))],
               drawMsMax: sorted[sorted.length - 1] });
