@@ -225,3 +225,24 @@ def test_clicking_an_object_selects_it_everywhere(browser, pages):
     assert chip.get_attribute("data-object") == "2"
     assert "object 2" in browser.find_element("id", "info").text
     assert console_errors(browser) == []
+
+
+def test_a_run_with_contacts_and_replans_draws_cleanly(browser, tmp_path):
+    """Contacts (marked and named near their time) and replan instants draw without errors."""
+    import json
+
+    plan = synthetic_plan(demo_scenario("collide"))
+    plan.save(tmp_path / "c.json")
+    run = track(plan, TrackSettings(), seed=0)
+    assert run.n_contacts > 0
+    run.save(tmp_path / "r.json")
+    doc = json.loads((tmp_path / "r.json").read_text())
+    doc["replans"] = [0.3, 0.6]
+    (tmp_path / "r.json").write_text(json.dumps(doc))
+    page = tmp_path / "c.html"
+    write_view(page, load_view(tmp_path / "c.json", tmp_path / "r.json"))
+    open_view(browser, page)
+    for t in [0.0, run.contacts[0].time, 0.6, float(plan.times[-1])]:
+        _set_slider(browser, t)
+    assert console_errors(browser) == []
+    assert requests_made(browser, page) == []

@@ -42,17 +42,21 @@ def find_browser() -> tuple[str, str] | str:
         import selenium  # noqa: F401
     except ImportError:
         return "selenium is not installed (pip install -e '.[test]')"
-    browser = os.environ.get("FIELDPLAN_CHROMIUM") or next(
-        (p for p in map(shutil.which, _BROWSERS) if p), None
-    )
-    driver = os.environ.get("FIELDPLAN_CHROMEDRIVER") or next(
-        (p for p in map(shutil.which, _DRIVERS) if p), None
-    )
+    browser = _program(os.environ.get("FIELDPLAN_CHROMIUM"), _BROWSERS)
+    driver = _program(os.environ.get("FIELDPLAN_CHROMEDRIVER"), _DRIVERS)
     if not browser:
         return "no Chromium found (apt-get install chromium chromium-driver)"
     if not driver:
         return "no ChromeDriver found (apt-get install chromium-driver)"
     return browser, driver
+
+
+def _program(override: str | None, names: tuple[str, ...]) -> str | None:
+    """The program ``override`` names (a path or a name on PATH; ``None`` when it is not
+    there), else the first of ``names`` on PATH."""
+    if override:
+        return shutil.which(override)
+    return next((p for p in map(shutil.which, names) if p), None)
 
 
 @contextmanager

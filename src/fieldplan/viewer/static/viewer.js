@@ -225,8 +225,7 @@
     c.globalAlpha = 1;
     // contacts, where they happened
     if (run) {
-      c.strokeStyle = '#d01010'; c.fillStyle = '#d01010'; c.lineWidth = 2 * d;
-      c.font = (10 * d) + 'px system-ui, sans-serif';
+      c.strokeStyle = '#d01010'; c.lineWidth = 2 * d;
       run.contacts.concat(run.obstacleContacts).forEach(function (ct) {
         const x = v.X(ct.at[ax]), y = v.Y(ct.at[ay]), g = 6 * d;
         c.beginPath();
@@ -236,7 +235,6 @@
           c.lineTo(x + g * Math.cos(a), y + g * Math.sin(a));
         }
         c.stroke();
-        c.fillText('contact ' + ct.time.toFixed(2) + ' s', x + 8 * d, y - 6 * d);
       });
     }
     // scale bar
@@ -358,6 +356,27 @@
       const lx = (xa + xb) / 2 + 6 * d, ly = (ya + yb) / 2 - 4 * d;
       c.lineWidth = 3 * d; c.strokeStyle = 'rgba(255,255,255,0.85)'; c.strokeText(label, lx, ly);
       c.fillStyle = bad ? '#d01010' : '#111'; c.fillText(label, lx, ly);
+    }
+    if (run) {
+      // name the contacts that happen about now (all are marked by a red star)
+      c.font = '600 ' + (11 * d) + 'px system-ui, sans-serif';
+      c.textAlign = 'left'; c.textBaseline = 'bottom';
+      let shown = 0;
+      run.contacts.concat(run.obstacleContacts).forEach(function (ct) {
+        if (Math.abs(ct.time - t) > 0.1 || shown >= 3) return;
+        const x = v.X(ct.at[ax]), y = v.Y(ct.at[ay]);
+        c.strokeStyle = '#d01010'; c.lineWidth = 2 * d;
+        c.beginPath(); circle(c, x, y, 10 * d); c.stroke();
+        const what = ct.pair
+          ? 'contact ' + Math.min(ct.pair[0], ct.pair[1]) + '\u2013' + Math.max(ct.pair[0], ct.pair[1])
+          : 'contact ' + ct.object + ' / obstacle ' + ct.obstacle;
+        const label = what + ' at ' + ct.time.toFixed(3) + ' s';
+        const ly = y - 12 * d - shown * 13 * d;
+        c.lineWidth = 3 * d; c.strokeStyle = 'rgba(255,255,255,0.85)';
+        c.strokeText(label, x + 10 * d, ly);
+        c.fillStyle = '#d01010'; c.fillText(label, x + 10 * d, ly);
+        shown++;
+      });
     }
     if (run && run.saturated[step]) {
       c.font = '600 ' + (11 * d) + 'px system-ui, sans-serif';
@@ -666,7 +685,7 @@
     return {
       lines: lines, floor: 0,
       levels: [{ value: margin * 1e3, color: '#d01010', label: 'margin ' + fmt(margin * 1e3, 2) + ' mm' }],
-      note: run ? 'planned (black), executed (blue); red: saturated steps' : 'planned',
+      note: run ? 'planned (black), executed (blue); shaded: saturated steps, red lines: contacts' : 'planned',
     };
   }
 
