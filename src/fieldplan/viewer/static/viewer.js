@@ -685,7 +685,7 @@
     return {
       lines: lines, floor: 0,
       levels: [{ value: margin * 1e3, color: '#d01010', label: 'margin ' + fmt(margin * 1e3, 2) + ' mm' }],
-      note: run ? 'planned (black), executed (blue); shaded: saturated steps, red lines: contacts' : 'planned',
+      note: run ? 'black: planned, blue: executed; shaded: saturated, red: contact' : 'planned',
     };
   }
 
