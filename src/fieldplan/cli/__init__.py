@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, info, plan_cmds, robust, track
+    from . import bench, info, plan_cmds, robust, track, view
 
     parser = _Parser(
         prog="fieldplan",
@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     robust.register(sub)
     bench.register(sub)
     info.register(sub)
+    view.register(sub)
     return parser
 
 
