@@ -1,9 +1,16 @@
-"""Planning benchmark: the fast and the baseline transcription on a fixed problem set.
+"""Planning benchmark: the NLP methods side by side on a fixed problem set.
 
-Every (case, method, repeat) runs in its own subprocess, so that peak memory (``VmHWM``,
-C allocations included) and caches are per run. Reported: medians over ``--repeat`` runs of
-build / init / solve / total wall time, IPOPT iterations, peak memory, cost, whether the
-independent checker accepts the plan, and the cost gap to the baseline of the same run.
+Methods: ``fatrop`` (FATROP on the BLASFEO built for this CPU), ``fatrop-wheel`` (the same
+with CasADi's generic BLASFEO, ``FIELDPLAN_BLASFEO=wheel``), ``fast`` and ``baseline``
+(IPOPT + MUMPS). Every (case, method, repeat) runs in its own subprocess, so that peak
+memory (``VmHWM``, C allocations included) and caches are per run. A FATROP case first runs
+once untimed, so that its kernels are compiled (``compile_s``, reported) and the timed
+repeats run with a warm compile cache, as a user's second plan of that shape does.
+Reported: medians over ``--repeat`` runs of build / init / solve / total wall time, the
+solve split into function evaluation (``eval_s``) and the rest (``linalg_s``: FATROP's
+search direction, or everything IPOPT spends outside the evaluations), iterations, peak
+memory, cost, whether the independent checker accepts the plan, and the cost gap to the
+baseline of the same run.
 
 Usage::
 
@@ -54,7 +61,24 @@ CASES: dict[str, tuple[Callable[[], Scenario], str | None]] = {
 }
 #: Warm-start cases: the object whose start moves, and by how much (m).
 WARM_CASES = {"m8-warm": (0, (0.0, 0.005))}
-METHODS = ("fast", "baseline")
+METHODS = ("fatrop", "fatrop-wheel", "fast", "baseline")
+#: Extra environment of a method's worker processes.
+METHOD_ENV = {"fatrop-wheel": {"FIELDPLAN_BLASFEO": "wheel"}}
+
+
+def solver_method(method: str) -> str:
+    """The planner's method name of a benchmark method."""
+    return "fatrop" if method.startswith("fatrop") else method
+
+
+def time_split(extra: dict[str, Any], solve_s: float) -> tuple[float, float, float]:
+    """``(compile_s, eval_s, linalg_s)`` of a plan's solver statistics."""
+    if "fatrop_time" in extra:
+        ft = extra["fatrop_time"]
+        return (float(extra.get("compile_time", 0.0)), float(ft["evaluation"]),
+                float(ft["search_direction"]))
+    ev = sum(float(v) for k, v in extra.items() if k.startswith("t_wall_nlp"))
+    return 0.0, ev, max(solve_s - ev, 0.0)
 
 
 def case_scenario(name: str, init: str) -> Scenario:
@@ -85,11 +109,11 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     from fieldplan.solvers import build_transcription
     from fieldplan.verify import verify_plan
 
-    s = case_scenario(name, init).with_plan(method=method)
+    s = case_scenario(name, init).with_plan(method=solver_method(method))
     earlier = None
     if name in WARM_CASES:  # the earlier plan is not timed
         model = build_model(s)
-        earlier = solve_transcription(build_transcription(s, model, method), make_guess(s, model))
+        earlier = solve_transcription(build_transcription(s, model), make_guess(s, model))
         j, shift = WARM_CASES[name]
         doc = s.to_dict()
         doc["objects"][j]["start"] = list(np.add(doc["objects"][j]["start"], shift))
@@ -97,7 +121,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     c0 = time.process_time()
     model = build_model(s)
-    tr = build_transcription(s, model, method)
+    tr = build_transcription(s, model)
     if earlier is not None:
         guess = guess_from_plan(s, earlier, model.actuators.count)
     else:
@@ -106,6 +130,7 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
     total = time.perf_counter() - t0
     cpu = time.process_time() - c0
     st = plan.solver
+    compile_s, eval_s, linalg_s = time_split(st.extra, st.solve_time)
     return {
         "case": name,
         "method": method,
@@ -118,6 +143,9 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
         "solve_s": st.solve_time,
         "total_s": total,
         "cpu_s": cpu,
+        "compile_s": compile_s,
+        "eval_s": eval_s,
+        "linalg_s": linalg_s,
         "iterations": st.iterations,
         "cost": plan.cost,
         "status": st.return_status,
@@ -128,8 +156,10 @@ def run_one(name: str, method: str, init: str) -> dict[str, Any]:
 
 def _run_subprocess(name: str, method: str, init: str, timeout: float) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--worker", json.dumps([name, method, init])]
+    env = {**os.environ, **METHOD_ENV.get(method, {})}
     try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
+                             env=env)
     except subprocess.TimeoutExpired:
         return {"case": name, "method": method, "status": f"timeout > {timeout:g} s"}
     for line in reversed(out.stdout.splitlines()):
@@ -186,8 +216,8 @@ def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
     if not ok:
         return dict(runs[0], repeats=0)
     row = dict(ok[0])
-    for key in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "iterations", "cost",
-                "peak_mib"):
+    for key in ("build_s", "init_s", "solve_s", "total_s", "cpu_s", "eval_s", "linalg_s",
+                "iterations", "cost", "peak_mib"):
         if all(key in r for r in ok):
             row[key] = statistics.median(r[key] for r in ok)
     row["verified"] = all(r["verified"] for r in ok)
@@ -196,8 +226,9 @@ def _median_row(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 COLUMNS = [
-    "case", "method", "init", "M", "N", "A", "repeats", "build_s", "init_s", "solve_s", "total_s",
-    "cpu_s", "iterations", "peak_mib", "cost", "cost_gap", "speedup", "verified", "status",
+    "case", "method", "init", "M", "N", "A", "repeats", "compile_s", "build_s", "init_s",
+    "solve_s", "eval_s", "linalg_s", "total_s", "cpu_s", "iterations", "peak_mib", "cost",
+    "cost_gap", "speedup", "verified", "status",
 ]
 
 
@@ -328,15 +359,21 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             if method == "baseline" and c in WARM_CASES:
                 rows.append({"case": c, "method": method, "init": sc.plan.init, "M": mm,
                              "N": sc.plan.n_knots,
-                             "status": "skipped (warm starts: the fast method only)"})
+                             "status": "skipped (warm starts: not the baseline)"})
                 continue
             if method == "baseline" and c in reused:
                 row = dict(reused[c])
                 row["status"] = f"{row['status']} (from {args.baseline_from})"
             else:
+                compile_s = None
+                if method.startswith("fatrop"):  # compile (untimed), then warm-cache runs
+                    first = _run_subprocess(c, method, args.init, args.timeout)
+                    compile_s = first.get("compile_s")
                 runs = [_run_subprocess(c, method, args.init, args.timeout)
                         for _ in range(args.repeat)]
                 row = _median_row(runs)
+                if compile_s is not None:
+                    row["compile_s"] = compile_s
             if method == "baseline" and "total_s" in row:
                 base_total, base_cost = row["total_s"], row["cost"]
             if "total_s" in row and base_total is not None:

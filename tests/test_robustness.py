@@ -6,6 +6,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from fieldplan import problems
 from fieldplan.diagnose import diagnose, precheck
@@ -36,17 +37,24 @@ def test_diagnosis_names_the_pair_and_time_of_a_collision(two_ball_swap):
     assert any("objects 0 and 1 cannot clear each other between t =" in m for m in msgs), msgs
 
 
-def test_interrupt_returns_the_best_iterate_marked_interrupted(single_ball):
+@pytest.mark.parametrize("method", ["fast", "fatrop"])
+def test_interrupt_returns_the_best_iterate_marked_interrupted(single_ball, method):
+    """IPOPT polls ``should_stop`` at every iteration; FATROP's watcher polls it every
+    millisecond while the solve runs, and the solve stops at its next evaluation."""
     calls = []
 
     def stop() -> bool:
         calls.append(1)
         return len(calls) >= 3
 
-    plan = plan_scenario(single_ball, should_stop=stop)
+    plan = plan_scenario(single_ball, should_stop=stop, method=method)
     assert plan.status is Status.INTERRUPTED
     assert np.all(np.isfinite(plan.states))
-    assert plan.solver.iterations <= 3
+    full = plan_scenario(single_ball, method=method)
+    if method == "fast":
+        assert plan.solver.iterations <= 3
+    else:
+        assert plan.solver.iterations < full.solver.iterations
 
 
 def test_recovery_is_logged_and_recorded(two_ball_swap):
@@ -67,17 +75,17 @@ def test_recovery_is_logged_and_recorded(two_ball_swap):
 def test_warm_start_from_its_own_plan_file_converges_at_once(single_ball, tmp_path):
     """The plan file carries the multipliers: a replan of the unchanged problem from it is
     a primal-dual warm start that IPOPT accepts within a few iterations."""
-    cold = plan_scenario(single_ball)
+    cold = plan_scenario(single_ball, method="fast")  # the method that takes multipliers
     cold.save(tmp_path / "p.json")
     loaded = load_plan(tmp_path / "p.json")
     assert loaded.duals is not None and loaded.duals["x"].shape == (cold.duals["x"].size,)
     guess = guess_from_plan(single_ball, loaded, cold.commands.shape[1])
     assert guess.duals is not None
-    warm = plan_scenario(single_ball, guess=guess)
+    warm = plan_scenario(single_ball, guess=guess, method="fast")
     assert warm.status is Status.SOLVED and warm.solver.iterations <= 3
     assert math.isclose(warm.cost, cold.cost, rel_tol=1e-6)
     # without the multipliers the same primal start needs many more iterations
-    bare = plan_scenario(single_ball, guess=replace(guess, duals=None))
+    bare = plan_scenario(single_ball, guess=replace(guess, duals=None), method="fast")
     assert bare.solver.iterations > 3 * max(warm.solver.iterations, 1)
 
 
