@@ -171,6 +171,11 @@ class DisturbanceObserver:
             self.disturbance[j] = self._pred[j, :, 2]
         return self.disturbance.copy()
 
+    def predicted_positions(self) -> np.ndarray:
+        """``(M, D)`` the model's prediction of the next measurement (after :meth:`predict`),
+        m: what a lost camera frame is replaced by."""
+        return self._pred[..., 0].copy()
+
     def predict(self, forces: np.ndarray) -> None:
         """Move the estimate one step on under the model ``forces (M, D)`` (N) applied from
         the time of the last measurement on."""

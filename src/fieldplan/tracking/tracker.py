@@ -139,117 +139,183 @@ class Tracker:
                     x[j] = step[0] @ x[j] + step[1] @ f[j]
         return x
 
+    def controller(self, first: np.ndarray) -> Controller:
+        """A per-step :class:`Controller` of this plan, started at the first camera frame
+        ``first (M, D)`` (what a real-time loop drives one step at a time)."""
+        return Controller(self, first)
+
     def execute(self, platform: Platform) -> dict[str, Any]:
         """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`)."""
-        plan = self.plan
-        ctrl = self.settings.controller
-        alloc = self.settings.allocation
-        ref = plan.states
-        n, m = ref.shape[:2]
-        dim = self.model.dim
-        allocator = make_allocator(alloc.solver, self.problem)
-        field = self.model.field
+        n = self.plan.states.shape[0]
         simulated = isinstance(platform, SimulatedPlatform)
-
-        measured = np.empty((n, m, dim))
-        actual = np.full((n, m, 2 * dim), math.nan)
-        commands = np.empty((n - 1, self.model.actuators.count))
-        desired = np.zeros((n - 1, m, dim))
-        achieved = np.zeros((n - 1, m, dim))
-        saturated = np.zeros(n - 1, dtype=bool)
-        seconds = np.zeros(n - 1)
-
         first = platform.measure()
-        # only bodies with a velocity state use the velocity estimate; with overdamped bodies
-        # alone the filter's output is never used, and any sample time will do
-        massive = any(getattr(b, "kind", "") != "overdamped" for b in self.model.bodies)
-        t_filter = float(ctrl.filter_time) if massive else self.sample_time  # type: ignore[arg-type]
-        est = VelocityFilter(t_filter, self.sample_time, first, velocities=ref[0][:, 1::2])
-        d = ctrl.delay_compensation
-        ref_pos = ref[..., 0::2]
-        ref_est = VelocityFilter(t_filter, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2])
-        observer = None
-        if ctrl.disturbance_observer and ctrl.mode == "feedback":
-            noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in __init__
-            rate = ctrl.observer_rate * self.problem.force_scale
-            observer = DisturbanceObserver(self.model.bodies, self.sample_time, first, noise, rate)
-        d_hat = np.zeros((m, dim))
+        ctl = self.controller(first)
         p = first
         for k in range(n - 1):
             if k > 0:
                 p = platform.measure()
-            measured[k] = p
             if simulated:
-                actual[k] = platform.state  # type: ignore[attr-defined]
-            x_hat = est.estimate(p)
-            if ctrl.mode == "open_loop":
-                v = np.asarray(plan.commands[k], dtype=float)
-                commands[k] = v
-                desired[k] = plan.forces[k]
-                achieved[k] = field_forces(field, p, v)
-                platform.apply(v)
-                continue
-            if observer is not None:
-                d_hat = observer.correct(p)
-            if d:
-                x_hat = self._predict(x_hat, achieved, k, d, d_hat)
-            if ctrl.filter_reference:
-                x_ref = ref_est.estimate(ref_pos[k])
-            else:
-                x_ref = ref[k]
-            err = x_hat - x_ref
-            u = plan.forces[k] - np.einsum("mij,mj->mi", self.gains, err) - d_hat
-            p_hat = x_hat[:, 0::2]
-            if ctrl.gain_position == "midpoint":
-                p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
-            else:
-                p_eval = p_hat
-            if self.linearization is None:
-                res = allocate(
-                    allocator,
-                    self.field_gains(p_eval),
-                    u,
-                    alloc.saturation_rtol,
-                    alloc.saturation_atol,
-                )
-            else:
-                planned = np.asarray(plan.commands[k], dtype=float)
-                previous = commands[k - 1] if k > 0 else planned
-                first, second = (
-                    (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
-                )
-                res = allocate_nonlinear(
-                    allocator,
-                    self.linearization,
-                    p_eval,
-                    u,
-                    first,
-                    alloc.gauss_newton,
-                    alloc.saturation_rtol,
-                    alloc.saturation_atol,
-                    alternatives=(second, self._probe),
-                )
-            commands[k] = res.commands
-            desired[k] = u
-            achieved[k] = res.achieved
-            saturated[k] = res.saturated
-            seconds[k] = res.seconds
-            if observer is not None:  # the force applied at the time the camera showed
-                observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
-            platform.apply(res.commands)
-        measured[n - 1] = platform.measure()
+                ctl.actual[k] = platform.state  # type: ignore[attr-defined]
+            platform.apply(ctl.step(k, p))
+        ctl.measured[n - 1] = platform.measure()
         if simulated:
-            actual[n - 1] = platform.state  # type: ignore[attr-defined]
+            ctl.actual[n - 1] = platform.state  # type: ignore[attr-defined]
+        return ctl.record()
+
+
+class Controller:
+    """The tracker's loop body, one control step at a time: eqs. (27)-(29) and allocation.
+
+    :meth:`step` takes the camera frame of step ``k`` and returns the commands to hold until
+    step ``k + 1``; the arrays of the run (``measured``, ``commands``, forces, ...) fill as it
+    goes and :meth:`record` returns them. :meth:`predicted_measurement` is the model's guess
+    of the next frame, for a frame (or an object in it) that did not arrive.
+
+    Parameters
+    ----------
+    tracker
+        The tracker whose plan, gains and allocation problem are used.
+    first
+        ``(M, D)`` the first camera frame.
+    """
+
+    def __init__(self, tracker: Tracker, first: np.ndarray) -> None:
+        self.tracker = tracker
+        plan = tracker.plan
+        ctrl = tracker.settings.controller
+        self.ctrl = ctrl
+        self.alloc = tracker.settings.allocation
+        ref = plan.states
+        n, m = ref.shape[:2]
+        dim = tracker.model.dim
+        self.allocator = make_allocator(self.alloc.solver, tracker.problem)
+        self.measured = np.empty((n, m, dim))
+        self.actual = np.full((n, m, 2 * dim), math.nan)
+        self.commands = np.empty((n - 1, tracker.model.actuators.count))
+        self.desired = np.zeros((n - 1, m, dim))
+        self.achieved = np.zeros((n - 1, m, dim))
+        self.saturated = np.zeros(n - 1, dtype=bool)
+        self.seconds = np.zeros(n - 1)
+        ts = tracker.sample_time
+        # only bodies with a velocity state use the velocity estimate; with overdamped bodies
+        # alone the filter's output is never used, and any sample time will do
+        massive = any(getattr(b, "kind", "") != "overdamped" for b in tracker.model.bodies)
+        t_filter = float(ctrl.filter_time) if massive else ts  # type: ignore[arg-type]
+        self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
+        self.ref_pos = ref[..., 0::2]
+        self.ref_est = VelocityFilter(t_filter, ts, self.ref_pos[0], velocities=ref[0][:, 1::2])
+        self.observer: DisturbanceObserver | None = None
+        if ctrl.disturbance_observer and ctrl.mode == "feedback":
+            noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in Tracker
+            rate = ctrl.observer_rate * tracker.problem.force_scale
+            self.observer = DisturbanceObserver(tracker.model.bodies, ts, first, noise, rate)
+        self.d_hat = np.zeros((m, dim))
+        self._last_p = np.array(first, dtype=float)
+        self._last_k = -1
+
+    def predicted_measurement(self) -> np.ndarray:
+        """``(M, D)`` the model's prediction of the next camera frame, m.
+
+        With the disturbance observer: its own prediction under the forces applied (a frame
+        replaced by it leaves the observer's estimate as it is). Without: the last frame moved
+        on with the filtered velocity and the force applied at the camera's time.
+        """
+        if self.observer is not None:
+            return self.observer.predicted_positions()
+        t = self.tracker
+        ts = t.sample_time
+        k = self._last_k
+        d = self.ctrl.delay_compensation
+        me = t.model.effective_masses()[:, None]
+        f = self.achieved[k - d] if 0 <= k - d < len(self.achieved) else 0.0
+        vel = self.est._velocity  # the filter's velocity at the last frame
+        return self._last_p + ts * vel + 0.5 * ts * ts * f / me
+
+    def step(self, k: int, p: np.ndarray) -> np.ndarray:
+        """The commands ``(A,)`` for step ``k`` from the camera frame ``p (M, D)``."""
+        t = self.tracker
+        plan = t.plan
+        ctrl = self.ctrl
+        alloc = self.alloc
+        field = t.model.field
+        commands, desired, achieved = self.commands, self.desired, self.achieved
+        ref = plan.states
+        ref_pos = self.ref_pos
+        observer = self.observer
+        d = ctrl.delay_compensation
+        m, dim = achieved.shape[1:]
+        self.measured[k] = p
+        self._last_p = np.array(p, dtype=float)
+        self._last_k = k
+        x_hat = self.est.estimate(p)
+        if ctrl.mode == "open_loop":
+            v = np.asarray(plan.commands[k], dtype=float)
+            commands[k] = v
+            desired[k] = plan.forces[k]
+            achieved[k] = field_forces(field, p, v)
+            return v
+        if observer is not None:
+            self.d_hat = observer.correct(p)
+        d_hat = self.d_hat
+        if d:
+            x_hat = t._predict(x_hat, achieved, k, d, d_hat)
+        if ctrl.filter_reference:
+            x_ref = self.ref_est.estimate(ref_pos[k])
+        else:
+            x_ref = ref[k]
+        err = x_hat - x_ref
+        u = plan.forces[k] - np.einsum("mij,mj->mi", t.gains, err) - d_hat
+        p_hat = x_hat[:, 0::2]
+        if ctrl.gain_position == "midpoint":
+            p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
+        else:
+            p_eval = p_hat
+        if t.linearization is None:
+            res = allocate(
+                self.allocator,
+                t.field_gains(p_eval),
+                u,
+                alloc.saturation_rtol,
+                alloc.saturation_atol,
+            )
+        else:
+            planned = np.asarray(plan.commands[k], dtype=float)
+            previous = commands[k - 1] if k > 0 else planned
+            first, second = (
+                (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
+            )
+            res = allocate_nonlinear(
+                self.allocator,
+                t.linearization,
+                p_eval,
+                u,
+                first,
+                alloc.gauss_newton,
+                alloc.saturation_rtol,
+                alloc.saturation_atol,
+                alternatives=(second, t._probe),
+            )
+        commands[k] = res.commands
+        desired[k] = u
+        achieved[k] = res.achieved
+        self.saturated[k] = res.saturated
+        self.seconds[k] = res.seconds
+        if observer is not None:  # the force applied at the time the camera showed
+            observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
+        return np.asarray(res.commands)
+
+    def record(self) -> dict[str, Any]:
+        """The recorded arrays (see :class:`Run`)."""
         return {
-            "measured": measured,
-            "actual": actual,
-            "commands": commands,
-            "desired_forces": desired,
-            "achieved_forces": achieved,
-            "saturated": saturated,
-            "allocation_seconds": seconds,
-            "allocation_retries": int(getattr(allocator, "retries", 0)),
-            "allocation_fallbacks": int(getattr(allocator, "fallbacks", 0)),
+            "measured": self.measured,
+            "actual": self.actual,
+            "commands": self.commands,
+            "desired_forces": self.desired,
+            "achieved_forces": self.achieved,
+            "saturated": self.saturated,
+            "allocation_seconds": self.seconds,
+            "allocation_retries": int(getattr(self.allocator, "retries", 0)),
+            "allocation_fallbacks": int(getattr(self.allocator, "fallbacks", 0)),
         }
 
 
