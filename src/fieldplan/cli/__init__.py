@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, plan_cmds, robust, track
+    from . import bench, plan_cmds, platform_cmds, robust, track
 
     parser = _Parser(
         prog="fieldplan",
@@ -46,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     track.register(sub)
     robust.register(sub)
     bench.register(sub)
+    platform_cmds.register(sub)
     return parser
 
 

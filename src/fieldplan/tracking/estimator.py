@@ -171,6 +171,13 @@ class DisturbanceObserver:
             self.disturbance[j] = self._pred[j, :, 2]
         return self.disturbance.copy()
 
+    def reset(self, positions: np.ndarray) -> None:
+        """Start again at rest at ``positions (M, D)`` with no disturbance (the gains are
+        kept: no Riccati equation is solved again)."""
+        self._pred[:] = 0.0
+        self._pred[..., 0] = np.asarray(positions, dtype=float)
+        self.disturbance[:] = 0.0
+
     def predicted_positions(self) -> np.ndarray:
         """``(M, D)`` the model's prediction of the next measurement (after :meth:`predict`),
         m: what a lost camera frame is replaced by."""

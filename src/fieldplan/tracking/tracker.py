@@ -213,6 +213,21 @@ class Controller:
         self._last_p = np.array(first, dtype=float)
         self._last_k = -1
 
+    def restart(self, first: np.ndarray) -> None:
+        """Start again from the camera frame ``first (M, D)``, keeping the gains, the
+        observer's design and the allocator (a real-time loop builds the controller before
+        the platform's first frame and restarts it there)."""
+        ts = self.tracker.sample_time
+        ref = self.tracker.plan.states
+        t_filter = self.est.filter_time
+        self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
+        self.ref_est = VelocityFilter(t_filter, ts, self.ref_pos[0], velocities=ref[0][:, 1::2])
+        if self.observer is not None:
+            self.observer.reset(first)
+        self.d_hat = np.zeros_like(self.d_hat)
+        self._last_p = np.array(first, dtype=float)
+        self._last_k = -1
+
     def predicted_measurement(self) -> np.ndarray:
         """``(M, D)`` the model's prediction of the next camera frame, m.
 

@@ -1,0 +1,258 @@
+"""``fieldplan platform serve``, ``fieldplan execute`` and ``fieldplan calibrate``.
+
+Exit codes: ``serve`` 0 after the run (whatever the controller did), 2 bad input;
+``execute`` 0 the plan was executed, 1 a safe stop, 2 bad input (a plan that does not fit
+the platform, an address that cannot be reached); ``calibrate`` 0, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+
+
+def register(subparsers: Any) -> None:
+    """Add ``platform``, ``execute`` and ``calibrate`` to the main parser's subparsers."""
+    p = subparsers.add_parser("platform", help="a real-time stand-in platform on a socket")
+    sub = p.add_subparsers(dest="platform_command", metavar="ACTION")
+    sub.required = True
+    s = sub.add_parser(
+        "serve",
+        help="run the simulated plant of fieldplan track in wall-clock time on a socket",
+        description="Serve the platform protocol (docs/platform-protocol.md) for one "
+        "controller: the simulated plant of fieldplan track (same mismatch, noise, delay and "
+        "seed) in wall-clock time at the scenario's sample time, with injected faults.",
+    )
+    s.add_argument("scenario", metavar="SCENARIO", help="scenario TOML (or a plan JSON)")
+    s.add_argument("--listen", required=True, metavar="HOST:PORT",
+                   help="address to listen on (port 0: any free port, printed on stderr)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the plant (default 0)")
+    s.add_argument("--mismatch", action="append", default=[], metavar="NAME=VALUE,...",
+                   help="plant mismatch as for fieldplan track")
+    s.add_argument("--no-mismatch", action="store_true", help="the plant is the model")
+    s.add_argument("--ideal", action="store_true", help="no mismatch, no noise, no delay")
+    s.add_argument("--noise", type=float, default=None, metavar="SIGMA",
+                   help="camera noise, m (default 0.0002)")
+    s.add_argument("--delay", type=int, default=None, metavar="N",
+                   help="camera delay, samples (default 1)")
+    s.add_argument("--drop", type=float, default=0.0, metavar="P", help="lose frames with P")
+    s.add_argument("--late", type=float, default=0.0, metavar="MS", help="late frames by MS ms")
+    s.add_argument("--late-prob", type=float, default=1.0, metavar="P",
+                   help="fraction of frames that are late (default 1)")
+    s.add_argument("--occlude", action="append", default=[], metavar="object=K,t0=A,t1=B",
+                   help="object K not seen from A to B s (repeatable)")
+    s.add_argument("--stall", type=float, default=0.0, metavar="MS",
+                   help="the platform stops answering for MS ms")
+    s.add_argument("--stall-at", type=float, default=0.5, metavar="T",
+                   help="when the stall begins, s (default 0.5)")
+    s.add_argument("--die-at", type=float, default=None, metavar="T",
+                   help="drop the connection at T s")
+    s.add_argument("--camera", action="store_true",
+                   help="send rendered camera images instead of positions")
+    s.add_argument("--watchdog", type=int, default=10, metavar="N",
+                   help="samples without a command before the actuators go off (default 10)")
+    s.add_argument("--record", metavar="FILE.json", help="write the plant's truth here")
+    s.add_argument("--timeout", type=float, default=60.0, metavar="S",
+                   help="wait at most S s for a controller (default 60)")
+    s.set_defaults(func=run_serve)
+
+    e = subparsers.add_parser(
+        "execute",
+        help="execute a plan in real time against a platform on a socket",
+        description="Run the tracker of fieldplan track (filter, observer, LQR, allocation) "
+        "in real time against a platform that speaks docs/platform-protocol.md. Lost, late "
+        "or occluded positions are bridged by the model for up to --max-missing samples, "
+        "then every actuator goes to its off command (safe stop, exit 1).",
+    )
+    e.add_argument("plan", metavar="PLAN.json")
+    e.add_argument("--platform", required=True, metavar="HOST:PORT")
+    e.add_argument("-o", "--output", required=True, metavar="RUN.json")
+    e.add_argument("--max-missing", type=int, default=5, metavar="N",
+                   help="samples an object may be bridged by prediction (default 5)")
+    e.add_argument("--frame-wait", type=float, default=0.5, metavar="F",
+                   help="wait for a frame F sample times after it is due (default 0.5)")
+    e.add_argument("--delay-compensation", type=int, default=1, metavar="N",
+                   help="samples of camera delay the controller predicts over (default 1)")
+    e.add_argument("--no-observer", action="store_true", help="no disturbance observer")
+    e.add_argument("--camera", action="store_true",
+                   help="the platform sends images: find the balls with OpenCV")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress")
+    e.set_defaults(func=run_execute)
+
+    c = subparsers.add_parser(
+        "calibrate",
+        help="fit the field's c, b and a viscous damping to a recorded run",
+        description="Nonlinear least squares (SciPy) of the field constants c and b (per "
+        "object where the data allow) and a viscous damping to the commands and positions "
+        "of a run file (fieldplan execute or fieldplan track); writes the scenario with the "
+        "fitted constants.",
+    )
+    c.add_argument("run", metavar="RUN.json")
+    c.add_argument("scenario", metavar="SCENARIO", help="the nominal scenario (TOML)")
+    c.add_argument("-o", "--output", required=True, metavar="CALIBRATED.toml")
+    c.add_argument("--per-object", choices=("auto", "yes", "no"), default="auto",
+                   help="one c and b per object (auto: where the data allow)")
+    c.add_argument("--delay", type=int, default=None, metavar="N",
+                   help="camera delay of the run, samples (default: from the run file)")
+    c.set_defaults(func=run_calibrate)
+
+
+def _scenario(path: str) -> Any:
+    from ..scenario import load_scenario, scenario_from_dict
+
+    if path.lower().endswith(".json"):
+        from ..plan import load_plan
+
+        return scenario_from_dict(load_plan(path).scenario, source=path)
+    return load_scenario(path)
+
+
+def _address(text: str, option: str) -> tuple[str, int]:
+    from ..platform.protocol import parse_address
+
+    try:
+        return parse_address(text, option)
+    except ValueError as exc:
+        raise InputError(option, None, str(exc)) from None
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    """``fieldplan platform serve``."""
+    from ..files import atomic_write_text
+    from ..platform.server import Faults, Occlusion, StandIn, listen
+    from .track import _scaled_noise, settings_from_args
+
+    host, port = _address(args.listen, "--listen")
+    scenario = _scenario(args.scenario)
+    ns = argparse.Namespace(
+        mismatch=args.mismatch, no_mismatch=args.no_mismatch, ideal=args.ideal,
+        noise=args.noise, delay=args.delay, delay_compensation=None, lqr="force",
+        filter_time=None, mode="feedback", no_observer=False, allocator="daqp",
+    )
+    settings = settings_from_args(ns, scenario.field.model)
+    settings = _scaled_noise(settings, ns, scenario.to_dict())
+    try:
+        occ = tuple(Occlusion.parse(t) for t in args.occlude)
+        faults = Faults(
+            drop=args.drop, late=args.late / 1e3, late_prob=args.late_prob, occlusions=occ,
+            stall=args.stall / 1e3, stall_at=args.stall_at, die_at=args.die_at, seed=args.seed,
+        )
+    except ValueError as exc:
+        raise InputError("options", None, str(exc)) from None
+    for o in occ:
+        if o.object >= scenario.n_objects:
+            raise InputError("--occlude", None, f"object {o.object} of {scenario.n_objects}")
+    if args.watchdog < 1:
+        raise InputError("--watchdog", None, "must be at least 1 sample")
+    camera = None
+    if args.camera:
+        from ..platform.camera import SyntheticCamera
+
+        camera = SyntheticCamera.for_scenario(scenario, seed=args.seed)
+    stand_in = StandIn(scenario, settings.plant, args.seed, faults, camera,
+                       watchdog=args.watchdog)
+    try:
+        sock = listen(host, port)
+    except OSError as exc:
+        raise InputError("--listen", None, f"cannot listen on {args.listen}: {exc}") from None
+    with sock:
+        h, p = sock.getsockname()[:2]
+        print(f"fieldplan platform: listening on {h}:{p}", file=sys.stderr, flush=True)
+        rec = stand_in.serve(sock, timeout=args.timeout)
+    print(
+        f"fieldplan platform: {rec.end}"
+        + (f" ({rec.stop_text})" if rec.stop_text else "")
+        + f", {len(rec.applied)} steps, {sum(rec.on_time)} commands on time, "
+        f"{rec.out_of_bounds} out of bounds, contacts {rec.contacts}",
+        file=sys.stderr,
+    )
+    if args.record:
+        atomic_write_text(args.record, json.dumps(rec.to_dict()))
+    return 0
+
+
+def run_execute(args: argparse.Namespace) -> int:
+    """``fieldplan execute``."""
+    from ..plan import load_plan
+    from ..platform.executor import ExecuteSettings, Executor, PlatformMismatch
+    from ..tracking.settings import ControllerSettings, TrackSettings
+
+    host, port = _address(args.platform, "--platform")
+    out = Path(args.output)
+    if out.suffix.lower() != ".json":
+        raise InputError(args.output, None, "-o needs a file ending in .json")
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise InputError(args.output, None, f"folder {str(out.parent)!r} does not exist")
+    plan = load_plan(args.plan)
+    try:
+        settings = TrackSettings(
+            controller=ControllerSettings(
+                delay_compensation=args.delay_compensation,
+                disturbance_observer=not args.no_observer,
+            )
+        )
+        es = ExecuteSettings(max_missing=args.max_missing, frame_wait=args.frame_wait)
+    except ValueError as exc:
+        raise InputError("options", None, str(exc)) from None
+    camera = None
+    if args.camera:
+        from ..platform.camera import Camera
+
+        camera = Camera()
+    try:
+        ex = Executor(plan, settings, es, camera=camera)
+    except ValueError as exc:
+        raise InputError(args.plan, "scenario", str(exc)) from None
+    try:
+        rec = ex.run(host, port)
+    except PlatformMismatch as exc:
+        ex.save(out)
+        raise InputError(args.plan, None, f"does not fit the platform: {exc}") from None
+    except OSError as exc:
+        raise InputError("--platform", None, f"cannot reach {args.platform}: {exc}") from None
+    finally:
+        if ex.record.status == "running":
+            ex.record.status = "interrupted"
+        ex.save(out)
+    doc = ex.to_dict()
+    t = doc["timing"]
+
+    def fmt(d: dict[str, Any]) -> str:
+        if d["median"] is None:
+            return "-"
+        return f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f} ms"
+
+    print(f"status: {rec.status}" + (f" ({rec.reason})" if rec.reason else ""))
+    print(f"steps: {t['steps']}, missed deadlines {t['missed_deadlines']}, "
+          f"bridged samples {doc['metrics']['bridged_samples']}, faults {len(rec.faults)}")
+    print(f"compute: {fmt(t['compute_ms'])}")
+    print(f"jitter:  {fmt(t['jitter_ms'])}")
+    nr = doc["metrics"]["measured_nrmse"]
+    if nr:
+        print(f"NRMSE of the measured positions: mean {100 * float(np.mean(nr)):.3f} %")
+    return 0 if rec.status == "completed" else 1
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    """``fieldplan calibrate``."""
+    from ..files import read_json
+    from ..generate import write_scenario_toml
+    from ..platform.calibration import calibrate, calibrated_document, recorded_run
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".toml":
+        raise InputError(args.output, None, "-o needs a file ending in .toml")
+    scenario = _scenario(args.scenario)
+    data = recorded_run(read_json(args.run), args.run, delay=args.delay)
+    fit = calibrate(data, scenario, per_object=args.per_object)
+    print(fit.report())
+    doc = calibrated_document(scenario, fit)
+    write_scenario_toml(doc, out, header=fit.header(args.run))
+    return 0
