@@ -274,6 +274,8 @@ class StandIn:
         except ProtocolError as exc:
             rec.end, rec.stop_text = "error", str(exc)
             conn.error(str(exc))
+        except ConnectionClosed:
+            rec.end = rec.end or "closed"
         finally:
             rec.unknown = conn.unknown
             conn.close()
