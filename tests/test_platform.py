@@ -363,3 +363,70 @@ def test_execute_bad_input_is_one_line(tmp_path: Path) -> None:
     assert res.returncode == 2 and "cannot reach" in res.stderr and "Traceback" not in res.stderr
     res = _cli("platform", "serve", "--listen", "127.0.0.1:0", str(plan), "--occlude", "obj=1")
     assert res.returncode == 2 and "object=K,t0=A,t1=B" in res.stderr
+
+
+# ---------------------------------------------------------------------- calibration
+
+
+@cache
+def _recorded(noise: float, spread: float) -> tuple[Any, Scenario]:
+    from fieldplan.platform.calibration import recorded_run
+    from fieldplan.tracking import ControllerSettings, Mismatch, track
+
+    plan = _plan("four")
+    plant = PlantSettings(
+        mismatch=Mismatch(c=0.05, b=0.02, c_spread=spread, damping=0.01), noise=noise, delay=1
+    )
+    s = TrackSettings(plant=plant, controller=ControllerSettings(delay_compensation=1))
+    return recorded_run(track(plan, s, seed=0).to_dict(), "run"), _scenario(plan)
+
+
+def test_calibration_recovers_known_constants() -> None:
+    from fieldplan.platform.calibration import calibrate
+
+    data, sc = _recorded(0.0, 0.0)
+    fit = calibrate(data, sc, per_object="no")
+    assert not fit.per_object
+    np.testing.assert_allclose(fit.c / fit.nominal_c, 1.05, rtol=2e-3)
+    np.testing.assert_allclose(fit.b / fit.nominal_b, 1.02, rtol=2e-3)
+    assert abs(fit.damping - 0.01) < 2e-4 and fit.rms < 1e-5
+
+
+def test_calibration_per_object_and_the_command_line(tmp_path: Path) -> None:
+    from fieldplan.platform.calibration import calibrate
+    from fieldplan.scenario import load_scenario
+    from fieldplan.tracking.platform import SimulatedPlatform
+
+    data, sc = _recorded(0.0, 0.05)
+    true_c = SimulatedPlatform(
+        sc, 0.01, PlantSettings(mismatch=_mm_spread()), seed=0
+    ).field.c  # the plant's own per-ball constants (same seed, same draws)
+    fit = calibrate(data, sc, per_object="yes")
+    assert fit.per_object
+    np.testing.assert_allclose(fit.c, true_c, rtol=5e-3)
+    # the command line: a run file in, a scenario out that loads with the fitted constants
+    from fieldplan.cli import main
+    from fieldplan.generate import write_scenario_toml
+
+    nominal = tmp_path / "nominal.toml"
+    write_scenario_toml(sc.to_dict(), nominal)
+    run = tmp_path / "run.json"
+    from fieldplan.files import atomic_write_text
+
+    data, _ = _recorded(0.0, 0.0)  # no spread: one c, b for all is the truth
+    doc = {"format": "fieldplan.run/1", "times": [0.0, 0.01], "measured": data.measured.tolist(),
+           "commands": data.commands.tolist(), "settings": {"plant": {"delay": 1}}}
+    import json
+
+    atomic_write_text(run, json.dumps(doc))
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", str(run), str(nominal), "-o", str(out), "--per-object", "no"]) == 0
+    cal = load_scenario(out)
+    assert abs(cal.field.c / sc.field.c - 1.05) < 0.01
+    assert main(["calibrate", str(nominal), str(nominal), "-o", str(out)]) == 2
+
+
+def _mm_spread() -> Any:
+    from fieldplan.tracking import Mismatch
+
+    return Mismatch(c=0.05, b=0.02, c_spread=0.05, damping=0.01)

@@ -54,8 +54,6 @@ def register(subparsers: Any) -> None:
                    help="when the stall begins, s (default 0.5)")
     s.add_argument("--die-at", type=float, default=None, metavar="T",
                    help="drop the connection at T s")
-    s.add_argument("--camera", action="store_true",
-                   help="send rendered camera images instead of positions")
     s.add_argument("--watchdog", type=int, default=10, metavar="N",
                    help="samples without a command before the actuators go off (default 10)")
     s.add_argument("--record", metavar="FILE.json", help="write the plant's truth here")
@@ -81,8 +79,6 @@ def register(subparsers: Any) -> None:
     e.add_argument("--delay-compensation", type=int, default=1, metavar="N",
                    help="samples of camera delay the controller predicts over (default 1)")
     e.add_argument("--no-observer", action="store_true", help="no disturbance observer")
-    e.add_argument("--camera", action="store_true",
-                   help="the platform sends images: find the balls with OpenCV")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress")
     e.set_defaults(func=run_execute)
 
@@ -151,13 +147,7 @@ def run_serve(args: argparse.Namespace) -> int:
             raise InputError("--occlude", None, f"object {o.object} of {scenario.n_objects}")
     if args.watchdog < 1:
         raise InputError("--watchdog", None, "must be at least 1 sample")
-    camera = None
-    if args.camera:
-        from ..platform.camera import SyntheticCamera
-
-        camera = SyntheticCamera.for_scenario(scenario, seed=args.seed)
-    stand_in = StandIn(scenario, settings.plant, args.seed, faults, camera,
-                       watchdog=args.watchdog)
+    stand_in = StandIn(scenario, settings.plant, args.seed, faults, watchdog=args.watchdog)
     try:
         sock = listen(host, port)
     except OSError as exc:
@@ -201,13 +191,8 @@ def run_execute(args: argparse.Namespace) -> int:
         es = ExecuteSettings(max_missing=args.max_missing, frame_wait=args.frame_wait)
     except ValueError as exc:
         raise InputError("options", None, str(exc)) from None
-    camera = None
-    if args.camera:
-        from ..platform.camera import Camera
-
-        camera = Camera()
     try:
-        ex = Executor(plan, settings, es, camera=camera)
+        ex = Executor(plan, settings, es)
     except ValueError as exc:
         raise InputError(args.plan, "scenario", str(exc)) from None
     try:

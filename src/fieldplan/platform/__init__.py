@@ -10,7 +10,6 @@ Data flow::
 - :mod:`~fieldplan.platform.protocol`: the binary protocol (``docs/platform-protocol.md``).
 - :mod:`~fieldplan.platform.server`: :class:`StandIn`, the real-time stand-in, and :class:`Faults`.
 - :mod:`~fieldplan.platform.executor`: :class:`Executor`, the real-time control loop.
-- :mod:`~fieldplan.platform.camera`: :class:`Camera` (OpenCV) and :class:`SyntheticCamera`.
 - :mod:`~fieldplan.platform.calibration`: field constants and damping from a recorded run.
 """
 
