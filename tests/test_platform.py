@@ -212,7 +212,8 @@ def test_no_fault_run_completes_within_bounds() -> None:
 def test_dropped_frames_are_bridged_by_prediction() -> None:
     ex, rec = _run(Faults(drop=0.2, seed=1))
     doc = ex.to_dict()
-    dropped = sum(1 for _, e in rec.frames if e == "dropped")
+    steps = _plan().commands.shape[0]  # the last frame is only recorded, not stepped on
+    dropped = sum(1 for k, e in rec.frames if e == "dropped" and k < steps)
     assert dropped > 5 and doc["status"] == "completed", doc["reason"]
     assert doc["metrics"]["bridged_samples"] >= dropped
     missing = [f for f in doc["faults"] if f["kind"] == "frame missing"]

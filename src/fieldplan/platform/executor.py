@@ -195,6 +195,7 @@ class Executor:
         self.sent = np.full((n - 1, plan.commands.shape[1]), math.nan)
         self.record = Execution()
         self.hello: Hello | None = None
+        self._offset = math.inf
 
     # ------------------------------------------------------------------ the run
 
@@ -247,13 +248,15 @@ class Executor:
         if first is None:
             self._safe_stop(conn, 0, hello, "no first frame with every object seen")
             return
-        t_start = first[3]  # the loop's clock: frame 0's arrival
+        # the loop's clock: the platform's frame times plus the smallest transit seen (frame
+        # 0's first, lowered by any frame that comes quicker; a late frame never raises it)
+        self._offset = min(self._offset, first[3] - first[4])
         p0 = first[0]
         ctl.restart(p0)
         missing = np.zeros(len(p0), dtype=int)
-        pending: tuple[np.ndarray, np.ndarray, int, float] | None = first
+        pending: tuple[np.ndarray, np.ndarray, int, float, float] | None = first
         for k in range(n - 1):
-            due = t_start + k * ts
+            due = self._offset + k * ts
             got = self._frame_for(conn, k, due + es.frame_wait * ts, pending)
             if got is False:
                 return  # connection lost: recorded
@@ -301,7 +304,7 @@ class Executor:
             rec.compute.append(end - begin)
             rec.sent_at.append(end - due)
         # the final frame, for the record; then STOP
-        got = self._frame_for(conn, n - 1, t_start + (n - 1 + es.frame_wait) * ts, pending)
+        got = self._frame_for(conn, n - 1, self._offset + (n - 1 + es.frame_wait) * ts, pending)
         if got is not False and got[0] is not None:  # type: ignore[index]
             self.measured[n - 1] = got[0][0]  # type: ignore[index]
         try:
@@ -312,7 +315,7 @@ class Executor:
 
     def _first_frame(
         self, conn: Connection, timeout: float
-    ) -> tuple[np.ndarray, np.ndarray, int, float] | None:
+    ) -> tuple[np.ndarray, np.ndarray, int, float, float] | None:
         end = time.monotonic() + timeout
         for _ in range(MAX_MESSAGES):
             left = end - time.monotonic()
@@ -330,8 +333,9 @@ class Executor:
 
     def _read_frame(
         self, conn: Connection, timeout: float
-    ) -> tuple[np.ndarray, np.ndarray, int, float] | None:
-        """The next frame ``(positions, valid, seq, arrival)`` within ``timeout`` s."""
+    ) -> tuple[np.ndarray, np.ndarray, int, float, float] | None:
+        """The next frame ``(positions, valid, seq, arrival, platform time)`` within
+        ``timeout`` s."""
         end = time.monotonic() + timeout
         for _ in range(MAX_MESSAGES):
             msg = conn.receive(max(0.0, end - time.monotonic()))
@@ -360,7 +364,8 @@ class Executor:
                     "positions": np.where(valid[:, None], pos, 0.0).tolist(),
                 }
             )
-            return pos, valid, msg.seq, arrival
+            self._offset = min(self._offset, arrival - msg.time)
+            return pos, valid, msg.seq, arrival, msg.time
         return None
 
     def _frame_for(
@@ -368,7 +373,7 @@ class Executor:
         conn: Connection,
         k: int,
         until: float,
-        pending: tuple[np.ndarray, np.ndarray, int, float] | None,
+        pending: tuple[np.ndarray, np.ndarray, int, float, float] | None,
     ) -> Any:
         """``(frame of step k or None, pending)``, or False when the connection is lost."""
         if pending is not None and pending[2] == k:
