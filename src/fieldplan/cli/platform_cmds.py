@@ -57,6 +57,14 @@ def register(subparsers: Any) -> None:
     s.add_argument("--watchdog", type=int, default=10, metavar="N",
                    help="samples without a command before the actuators go off (default 10)")
     s.add_argument("--record", metavar="FILE.json", help="write the plant's truth here")
+    s.add_argument("--camera", action="store_true",
+                   help="send camera images (IMAGE, 640 x 480 grey) instead of positions")
+    s.add_argument("--camera-noise", type=float, default=2.0, metavar="GREY",
+                   help="sensor noise of the synthetic camera, grey levels (default 2)")
+    s.add_argument("--camera-blur", type=float, default=1.0, metavar="PX",
+                   help="optical blur of the synthetic camera, pixels (default 1)")
+    s.add_argument("--camera-light", type=float, default=0.2, metavar="F",
+                   help="unevenness of the light, relative (default 0.2)")
     s.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="wait at most S s for a controller (default 60)")
     s.set_defaults(func=run_serve)
@@ -119,6 +127,22 @@ def _address(text: str, option: str) -> tuple[str, int]:
         raise InputError(option, None, str(exc)) from None
 
 
+def _synthetic_camera(args: argparse.Namespace, scenario: Any) -> Any:
+    """The stand-in's synthetic camera (``--camera``)."""
+    from ..platform.camera import SyntheticCamera, SyntheticSettings
+
+    p = scenario.platform
+    if len(p.workspace_lower) != 2:
+        raise InputError("--camera", None, "the synthetic camera needs a 2-D platform")
+    try:
+        cs = SyntheticSettings(noise=args.camera_noise, blur=args.camera_blur,
+                               light=args.camera_light)
+    except ValueError as exc:
+        raise InputError("--camera", None, str(exc)) from None
+    ws = np.array([p.workspace_lower, p.workspace_upper], dtype=float)
+    return SyntheticCamera(ws, scenario.radii(), cs, seed=args.seed)
+
+
 def run_serve(args: argparse.Namespace) -> int:
     """``fieldplan platform serve``."""
     from ..files import atomic_write_text
@@ -147,7 +171,9 @@ def run_serve(args: argparse.Namespace) -> int:
             raise InputError("--occlude", None, f"object {o.object} of {scenario.n_objects}")
     if args.watchdog < 1:
         raise InputError("--watchdog", None, "must be at least 1 sample")
-    stand_in = StandIn(scenario, settings.plant, args.seed, faults, watchdog=args.watchdog)
+    camera = _synthetic_camera(args, scenario) if args.camera else None
+    stand_in = StandIn(scenario, settings.plant, args.seed, faults, camera=camera,
+                       watchdog=args.watchdog)
     try:
         sock = listen(host, port)
     except OSError as exc:
@@ -218,6 +244,8 @@ def run_execute(args: argparse.Namespace) -> int:
     print(f"steps: {t['steps']}, missed deadlines {t['missed_deadlines']}, "
           f"bridged samples {doc['metrics']['bridged_samples']}, faults {len(rec.faults)}")
     print(f"compute: {fmt(t['compute_ms'])}")
+    if t["camera_ms"]["median"] is not None:
+        print(f"camera:  {fmt(t['camera_ms'])}")
     print(f"jitter:  {fmt(t['jitter_ms'])}")
     nr = doc["metrics"]["measured_nrmse"]
     if nr:

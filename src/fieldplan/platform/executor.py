@@ -119,6 +119,19 @@ def check_layout(plan: Plan, tracker: Tracker, hello: Hello) -> None:
         raise PlatformMismatch("the platform's command bounds and the plan's do not overlap")
 
 
+def camera_for(hello: Hello) -> Any:
+    """The :class:`~fieldplan.platform.camera.Camera` for a platform that sends IMAGE
+    (:class:`PlatformMismatch` when its layout cannot be used: not 2-D, not 4 marks)."""
+    from .camera import Camera, CameraError
+
+    if hello.dim != 2:
+        raise PlatformMismatch(f"the camera works on a 2-D platform, this one is {hello.dim}-D")
+    try:
+        return Camera(hello.image_size, hello.marks, hello.radii)
+    except CameraError as exc:
+        raise PlatformMismatch(str(exc)) from None
+
+
 def bounds(tracker: Tracker, hello: Hello) -> tuple[np.ndarray, np.ndarray]:
     """``(A,)`` lower and upper command bounds of both the plan's model and the platform."""
     act = tracker.model.actuators
@@ -146,6 +159,7 @@ class Execution:
     compute: list[float] = field(default_factory=list)
     sent_at: list[float] = field(default_factory=list)
     lateness: list[float] = field(default_factory=list)
+    camera: list[float] = field(default_factory=list)
 
     def fault(self, step: int, at: float, kind: str, detail: str, reaction: str) -> None:
         self.faults.append(
@@ -196,6 +210,8 @@ class Executor:
         self.record = Execution()
         self.hello: Hello | None = None
         self._offset = math.inf
+        #: where the camera looks for the objects in the next image (the model's prediction)
+        self._guess = plan.states[0][:, 0::2].copy()
 
     # ------------------------------------------------------------------ the run
 
@@ -237,6 +253,10 @@ class Executor:
         hello = decode_hello(msg.payload)
         self.hello = hello
         check_layout(self.plan, self.tracker, hello)
+        if hello.image_size != (0, 0) and self.camera is None:
+            self.camera = camera_for(hello)
+        if hello.image_size != (0, 0) and hasattr(self.camera, "warm_up"):
+            self.camera.warm_up()
         lo, hi = bounds(self.tracker, hello)
         n = self.plan.states.shape[0]
         ts = self.plan.sample_time
@@ -290,6 +310,7 @@ class Executor:
                 return
             self.measured[k] = p
             v = guard(ctl.step(k, p), lo, hi)
+            self._guess = ctl.predicted_measurement()
             if v is None:
                 self._safe_stop(conn, k, hello, "the controller gave a command that is not finite")
                 return
@@ -347,7 +368,16 @@ class Executor:
             elif msg.kind == Kind.IMAGE:
                 if self.camera is None:
                     raise ProtocolError("the platform sends IMAGE frames but no camera is set")
-                pos, valid = self.camera.positions(decode_image(msg.payload))
+                img = decode_image(msg.payload)
+                want_size = self.hello.image_size if self.hello is not None else (0, 0)
+                if img.shape[::-1] != want_size:
+                    raise ProtocolError(
+                        f"an IMAGE of {img.shape[1]} x {img.shape[0]} pixels, HELLO said "
+                        f"{want_size[0]} x {want_size[1]}"
+                    )
+                t_cam = time.monotonic()
+                pos, valid = self.camera.positions(img, self._guess)
+                self.record.camera.append(time.monotonic() - t_cam)
             elif msg.kind in (Kind.STOP, Kind.ERROR):
                 raise ConnectionClosed(f"the platform sent {Kind(msg.kind).name}")
             else:
@@ -459,6 +489,7 @@ class Executor:
             "timing": {
                 "steps": done,
                 "compute_ms": _ms(_stats(compute)),
+                "camera_ms": _ms(_stats(np.asarray(rec.camera))),
                 "jitter_ms": _ms(_stats(jitter)),
                 "command_after_due_ms": _ms(_stats(sent)),
                 "missed_deadlines": int(np.count_nonzero(sent > deadline)),

@@ -38,6 +38,11 @@ HEADER = struct.Struct("<4sHBBIId")
 MAX_PAYLOAD = 16 * 1024 * 1024
 #: Most reads of one :meth:`Connection.receive` call (each is one ``recv``).
 MAX_READS = 4096
+#: Extra time, s, a message that has begun to arrive gets to arrive whole when the wait is
+#: over (an IMAGE of 300 kB does not fit a socket buffer at once).
+GRACE = 0.005
+#: Socket buffer size asked for, bytes (several images; the system may give less).
+SOCKET_BUFFER = 4 * 1024 * 1024
 
 
 class Kind(enum.IntEnum):
@@ -269,6 +274,11 @@ class Connection:
     def __init__(self, sock: socket.socket, start: float | None = None) -> None:
         self.sock = sock
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER)
+            except OSError:
+                pass
         self.start = time.monotonic() if start is None else start
         self._buf = bytearray()
         #: messages of a known version and unknown type, skipped
@@ -329,7 +339,8 @@ class Connection:
     def receive(self, timeout: float) -> Message | None:
         """The next message, waiting at most ``timeout`` s; None when none came in time.
 
-        Bounded: at most :data:`MAX_READS` socket reads and ``timeout`` seconds.
+        Bounded: at most :data:`MAX_READS` socket reads and ``timeout`` seconds (plus
+        :data:`GRACE` when a message has begun to arrive).
 
         Raises
         ------
@@ -339,11 +350,14 @@ class Connection:
             For a malformed message or another version (the caller sends ERROR and closes).
         """
         deadline = time.monotonic() + max(0.0, timeout)
+        graced = False
         for i in range(MAX_READS):
             msg = self._parse()
             if msg is not None:
                 return msg
             left = deadline - time.monotonic()
+            if left <= 0 and self._buf and not graced:  # a message under way: let it finish
+                deadline, left, graced = deadline + GRACE, left + GRACE, True
             if left <= 0 and i > 0:  # a timeout of 0 still takes what has already come
                 return None
             self.sock.settimeout(max(0.0, left))
