@@ -500,7 +500,8 @@ class Camera:
             area = float(cv2.countNonZero(own))
             if not lo <= area <= hi:
                 continue
-            blob = cv2.dilate(own, kernel) > 0
+            # grown over the blurred edge, but not onto a neighbour's blob
+            blob = (cv2.dilate(own, kernel) > 0) & ((mask[rows, cols] == 0) | (own > 0))
             centre = _weighted_centre(img, cal.background, blob, rows, cols, cal.floor)
             if centre is None:
                 continue

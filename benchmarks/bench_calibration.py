@@ -1,0 +1,115 @@
+"""Calibration, shown: a plan made with the calibrated scenario against one made with the
+nominal scenario, tracked on the same plant with the same seeds.
+
+1. plan the nominal scenario (``fieldplan plan``, linear start);
+2. record one run of it on the plant (``fieldplan track``: c +5 %, b +2 %, damping 0.01 N s/m,
+   rolling 0.002, camera noise 0.2 mm, one sample of delay; no per-ball spread, so that one
+   c, b is the truth) and calibrate (``fieldplan calibrate --per-object no``);
+3. plan the calibrated scenario; track both plans on the same plant (for the calibrated plan
+   the mismatch is the plant's constants over the calibrated ones) with the same seeds;
+4. calibrate again from ``--repeats`` runs of the nominal plan together (seeds 0..K-1; the
+   runs are joined with a gap the shooting windows never span)::
+
+    python benchmarks/bench_calibration.py [--scenario examples/rearrange8.toml] [--runs 8]
+        [--repeats 4] [--out out/calibration]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+PLANT = {"c": 0.05, "b": 0.02, "c_spread": 0.0}  # on the CLI's default damping and rolling
+
+
+def cli(*argv: str) -> str:
+    """Run ``fieldplan ARGV``; its stdout (stops with the stderr on a failure)."""
+    res = subprocess.run([sys.executable, "-m", "fieldplan", *argv], capture_output=True,
+                         text=True, check=False)
+    if res.returncode != 0:
+        raise SystemExit(f"fieldplan {' '.join(argv)}: exit {res.returncode}\n{res.stderr}")
+    return res.stdout
+
+
+def mismatch(c: float, b: float) -> str:
+    return f"c={c:.6f},b={b:.6f},c_spread=0"
+
+
+def track_nrmse(plan: Path, out: Path, spec: str, runs: int, extra: list[str]
+                ) -> tuple[np.ndarray, int]:
+    """Mean NRMSE of each run (seeds 0..runs-1) and the contacts of all runs."""
+    cli("track", str(plan), "-o", str(out), "--mismatch", spec, "--runs", str(runs), *extra)
+    doc = json.loads(out.read_text())
+    ens = doc.get("ensemble")
+    if not ens:
+        return np.atleast_1d(np.mean(doc["nrmse"])), int(doc["contacts"])
+    return np.asarray(ens["nrmse"], dtype=float).mean(axis=1), int(sum(ens["contacts"]))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--scenario", default="examples/rearrange8.toml")
+    ap.add_argument("--runs", type=int, default=8, help="tracking seeds per comparison")
+    ap.add_argument("--repeats", type=int, default=4, help="runs for the repeated calibration")
+    ap.add_argument("--out", default="out/calibration")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    nominal, calibrated = out / "nominal.json", out / "calibrated.json"
+    cal_toml = out / "calibrated.toml"
+    if not nominal.exists():
+        cli("plan", args.scenario, "-o", str(nominal), "--init", "linear", "--quiet")
+    record = out / "record.json"
+    cli("track", str(nominal), "-o", str(record), "--mismatch", mismatch(PLANT["c"], PLANT["b"]),
+        "--seed", "0")
+    print(cli("calibrate", str(record), args.scenario, "-o", str(cal_toml), "--per-object", "no"),
+          flush=True)
+    from fieldplan.scenario import load_scenario
+
+    sc0, sc1 = load_scenario(args.scenario), load_scenario(cal_toml)
+    c_true, b_true = sc0.field.c * (1 + PLANT["c"]), sc0.field.b * (1 + PLANT["b"])
+    print(f"one run: c {sc1.field.c / sc0.field.c - 1:+.2%}, b {sc1.field.b / sc0.field.b - 1:+.2%}"
+          f" (truth +5.00 %, +2.00 %)")
+    cli("plan", str(cal_toml), "-o", str(calibrated), "--init", "linear", "--quiet")
+    spec_nom = mismatch(PLANT["c"], PLANT["b"])
+    spec_cal = mismatch(c_true / sc1.field.c - 1, b_true / sc1.field.b - 1)
+    for label, extra in (("observer", []), ("no observer (eq. 29 alone)", ["--no-observer"])):
+        a, ca = track_nrmse(nominal, out / "track_nominal.json", spec_nom, args.runs, extra)
+        b, cb = track_nrmse(calibrated, out / "track_calibrated.json", spec_cal, args.runs, extra)
+        print(f"{label}: mean NRMSE over {args.runs} seeds: nominal plan {100 * a.mean():.3f} %"
+              f" ({ca} contacts), calibrated plan {100 * b.mean():.3f} % ({cb} contacts); "
+              f"calibrated better in {int(np.sum(b < a))} of {len(a)} seeds", flush=True)
+        print(f"  fieldplan track {nominal} --mismatch {spec_nom} --runs {args.runs} "
+              + " ".join(extra))
+        print(f"  fieldplan track {calibrated} --mismatch {spec_cal} --runs {args.runs} "
+              + " ".join(extra))
+    # repeated runs, joined
+    from fieldplan.platform.calibration import RecordedRun, calibrate, recorded_run
+
+    window = 20
+    ms: list[np.ndarray] = []
+    cs: list[np.ndarray] = []
+    for seed in range(args.repeats):
+        path = out / f"repeat{seed}.json"
+        cli("track", str(nominal), "-o", str(path), "--mismatch", spec_nom, "--seed", str(seed))
+        run = recorded_run(json.loads(path.read_text()), str(path))
+        a = run.commands.shape[1]
+        # this run, one command row of NaN (commands: N-1 rows), a gap no window spans
+        ms += [run.measured, np.full((window + 2,) + run.measured.shape[1:], np.nan)]
+        cs += [run.commands, np.full((window + 3, a), np.nan)]
+        joined = RecordedRun(np.vstack(ms), np.vstack(cs)[:-1], run.sample_time, run.delay)
+        fit = calibrate(joined, sc0, per_object="no", window=window)
+        print(f"{seed + 1} run(s) joined: c {fit.c[0] / sc0.field.c - 1:+.2%} "
+              f"+- {fit.c_std[0] / sc0.field.c:.2%}, b {fit.b[0] / sc0.field.b - 1:+.2%} "
+              f"+- {fit.b_std[0] / sc0.field.b:.2%}, damping {fit.damping:.4f} N s/m, "
+              f"rms {1e3 * fit.rms:.3f} mm", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
