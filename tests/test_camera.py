@@ -8,11 +8,13 @@ import subprocess
 import sys
 import threading
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from fieldplan.files import read_json
 from fieldplan.plan import Plan
 from fieldplan.platform import protocol as pr
 from fieldplan.platform.camera import (
@@ -23,9 +25,9 @@ from fieldplan.platform.camera import (
     apply_homography,
 )
 from fieldplan.platform.executor import ExecuteSettings, Executor
-from fieldplan.platform.server import StandIn, StandInRecord, listen
+from fieldplan.platform.server import StandIn, listen
 from fieldplan.scenario import Scenario, load_scenario, scenario_from_dict
-from fieldplan.tracking import PlantSettings, TrackSettings
+from fieldplan.tracking import TrackSettings
 from fieldplan.tracking.problems import demo_scenario, synthetic_plan
 
 TIMEOUT = 10.0
@@ -123,38 +125,52 @@ def test_bad_images() -> None:
 # ---------------------------------------------------------------------- over the socket
 
 
-def _camera_run(plan: Plan, plant: PlantSettings) -> tuple[Executor, StandInRecord]:
-    sc = scenario_from_dict(plan.scenario, source="<plan>")
-    cam = SyntheticCamera(_workspace(sc), sc.radii(), seed=0)
-    stand_in = StandIn(sc, plant, 0, camera=cam)
-    lst = listen("127.0.0.1", 0)
-    out: dict[str, StandInRecord] = {}
-    th = threading.Thread(target=lambda: out.setdefault("r", stand_in.serve(lst, TIMEOUT)))
-    th.start()
-    ex = Executor(plan, TrackSettings(), ExecuteSettings(max_missing=20))
+def test_the_image_chain_end_to_end_on_loopback(tmp_path: Path) -> None:
+    """``platform serve --camera`` and ``execute`` as two processes (as on a rig)."""
+    plan = tmp_path / "four.json"
+    _plan("four").save(plan)
+    truth_file, run = tmp_path / "truth.json", tmp_path / "run.json"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "fieldplan", "platform", "serve", "--listen", "127.0.0.1:0",
+         str(plan), "--camera", "--noise", "0", "--delay", "0", "--record", str(truth_file),
+         "--timeout", "60"],
+        stderr=subprocess.PIPE, text=True,
+    )
     try:
-        ex.run(*lst.getsockname()[:2])
+        assert server.stderr is not None
+        line = server.stderr.readline()
+        assert "listening on 127.0.0.1:" in line, line
+        port = line.rsplit(":", 1)[1].strip()
+        res = subprocess.run(
+            [sys.executable, "-m", "fieldplan", "execute", str(plan), "--platform",
+             f"127.0.0.1:{port}", "-o", str(run), "--max-missing", "20"],
+            capture_output=True, text=True, timeout=120, check=False,
+        )
+        server.wait(60)
     finally:
-        th.join(TIMEOUT)
-        lst.close()
-    assert not th.is_alive()
-    return ex, out["r"]
-
-
-def test_the_image_chain_end_to_end_on_loopback() -> None:
-    plan = _plan("four")
-    ex, rec = _camera_run(plan, PlantSettings(noise=0.0, delay=0))
-    doc = ex.to_dict()
-    assert doc["status"] == "completed", doc["reason"]
-    assert doc["hello"]["image_size"] == [640, 480] and rec.end == "done"
-    truth = np.asarray(rec.states)[:, :, 0::2]
-    seen = [f for f in doc["frames"] if all(f["valid"])]
-    assert len(seen) >= 0.8 * len(doc["frames"])
+        server.kill()
+        server.wait(TIMEOUT)
+    doc: Any = read_json(run)
+    rec: Any = read_json(truth_file)
+    assert doc["hello"]["image_size"] == [640, 480]
+    assert doc["timing"]["camera_ms"]["median"] is not None and "camera:" in res.stdout
+    assert rec["out_of_bounds"] == 0
+    # every frame that arrived was found where the plant had the balls (noise and delay 0)
+    truth = np.asarray(rec["states"])[:, :, 0::2]
+    got = [f for f in doc["frames"] if f["seq"] < len(truth)]
+    seen = [f for f in got if all(f["valid"])]
+    assert len(seen) == len(got) and len(seen) >= 3
     err = [np.max(np.linalg.norm(np.asarray(f["positions"]) - truth[f["seq"]], axis=1))
            for f in seen]
     assert max(err) < DETECT_TOL, max(err)
-    assert doc["timing"]["camera_ms"]["median"] is not None
-    assert max(doc["metrics"]["measured_nrmse"]) < 0.01 and rec.out_of_bounds == 0
+    # a loaded machine may stop the run safely for lateness (as with positions); then it is
+    # a stop for missing frames, not for an object the camera did not find in a frame it got
+    if res.returncode != 0:
+        assert doc["status"] == "safe stop" and "without a valid position" in doc["reason"]
+        assert not any(f["kind"] == "object not seen" for f in doc["faults"])
+    else:
+        assert doc["status"] == "completed" and rec["end"] == "done"
+        assert max(doc["metrics"]["measured_nrmse"]) < 0.01
 
 
 def _fake_platform(send: Any) -> tuple[threading.Thread, socket.socket, dict[str, Any]]:

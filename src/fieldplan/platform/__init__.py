@@ -10,6 +10,8 @@ Data flow::
 - :mod:`~fieldplan.platform.protocol`: the binary protocol (``docs/platform-protocol.md``).
 - :mod:`~fieldplan.platform.server`: :class:`StandIn`, the real-time stand-in, and :class:`Faults`.
 - :mod:`~fieldplan.platform.executor`: :class:`Executor`, the real-time control loop.
+- :mod:`~fieldplan.platform.camera`: :class:`Camera` (positions from images, OpenCV) and
+  :class:`SyntheticCamera` (rendered frames for the stand-in).
 - :mod:`~fieldplan.platform.calibration`: field constants and damping from a recorded run.
 """
 
