@@ -33,7 +33,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, info, plan_cmds, robust, track, view
+    from . import bench, info, plan_cmds, platform_cmds, robust, track, view
 
     parser = _Parser(
         prog="fieldplan",
@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     info.register(sub)
     view.register(sub)
+    platform_cmds.register(sub)
     return parser
 
 
