@@ -313,6 +313,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--baseline-repeat", type=int, default=None, metavar="K",
+                    help="repeats of the (slow) baseline (default: --repeat)")
     ap.add_argument("--init", default="linear", choices=("linear", "rrt"))
     ap.add_argument("--out", type=Path, default=None, help="directory for md/csv/png")
     ap.add_argument("--skip-baseline-above", type=int, default=None, metavar="M",
@@ -369,8 +371,11 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                 if method.startswith("fatrop"):  # compile (untimed), then warm-cache runs
                     first = _run_subprocess(c, method, args.init, args.timeout)
                     compile_s = first.get("compile_s")
+                reps = args.repeat
+                if method == "baseline" and args.baseline_repeat is not None:
+                    reps = args.baseline_repeat
                 runs = [_run_subprocess(c, method, args.init, args.timeout)
-                        for _ in range(args.repeat)]
+                        for _ in range(reps)]
                 row = _median_row(runs)
                 if compile_s is not None:
                     row["compile_s"] = compile_s

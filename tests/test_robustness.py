@@ -110,3 +110,13 @@ def test_same_scenario_seed_and_method_give_the_same_plan_bit_for_bit(two_ball_s
     assert a.states.tobytes() == b.states.tobytes()
     assert a.commands.tobytes() == b.commands.tobytes()
     assert a.cost == b.cost
+
+
+def test_the_time_limit_bounds_every_attempt_together(two_ball_swap):
+    """The scenario's time limit is for the whole command: once it is used up by the first
+    attempt, no recovery strategy starts (and the log says why)."""
+    s = two_ball_swap.with_plan(max_iter=2, init="linear", time_limit=1e-3)
+    lines: list[str] = []
+    plan = plan_with_recovery(s, log=lines.append)
+    assert len(plan.solver.extra["attempts"]) == 1
+    assert any("time limit" in ln and "no more attempts" in ln for ln in lines), lines

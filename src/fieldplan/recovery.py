@@ -10,11 +10,13 @@ in this order, and stops at the first that gives a solved plan:
    the relaxed solution (the relaxed plan itself is never returned).
 
 Every attempt is logged through ``log`` and recorded in the plan's solver statistics
-(``solver.extra["attempts"]``). A user interrupt stops the retries.
+(``solver.extra["attempts"]``). A user interrupt stops the retries, and the scenario's
+``time_limit`` bounds every attempt together (each gets what is left of it).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -58,7 +60,10 @@ def plan_with_recovery(
     """Plan, and on failure retry with the strategies of the module docstring."""
     say = log or (lambda _msg: None)
     attempts: list[dict[str, Any]] = []
-    plan = plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop)
+    limit = scenario.plan.time_limit
+    deadline = None if limit is None else time.monotonic() + limit
+    plan = plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop,
+                         deadline=deadline)
     first_name = f"as configured ({plan.init})"
     attempts.append(_attempt_record(first_name, plan))
     best = plan
@@ -75,7 +80,8 @@ def plan_with_recovery(
                 (
                     "rrt-seed",
                     lambda: plan_scenario(
-                        scenario, seed=p.seed + 1000, progress=progress, should_stop=should_stop
+                        scenario, seed=p.seed + 1000, progress=progress, should_stop=should_stop,
+                        deadline=deadline,
                     ),
                 )
             )
@@ -84,7 +90,8 @@ def plan_with_recovery(
             (
                 "other-init",
                 lambda: plan_scenario(
-                    scenario, init=other, progress=progress, should_stop=should_stop
+                    scenario, init=other, progress=progress, should_stop=should_stop,
+                    deadline=deadline,
                 ),
             )
         )
@@ -93,7 +100,8 @@ def plan_with_recovery(
             out.append(
                 (
                     "longer-horizon",
-                    lambda: plan_scenario(longer, progress=progress, should_stop=should_stop),
+                    lambda: plan_scenario(longer, progress=progress, should_stop=should_stop,
+                                          deadline=deadline),
                 )
             )
         if p.safety_margin > 0 and scenario.n_objects > 1:
@@ -102,16 +110,21 @@ def plan_with_recovery(
 
     def relaxed() -> Plan:
         loose = scenario.with_plan(safety_margin=p.safety_margin / 2)
-        first = plan_scenario(loose, progress=progress, should_stop=should_stop)
+        first = plan_scenario(loose, progress=progress, should_stop=should_stop,
+                              deadline=deadline)
         if not first.status.ok:
             return first
         from .initializers.warm import guess_from_plan
 
         warm = guess_from_plan(scenario, first, model.actuators.count)
-        return plan_scenario(scenario, guess=warm, progress=progress, should_stop=should_stop)
+        return plan_scenario(scenario, guess=warm, progress=progress, should_stop=should_stop,
+                             deadline=deadline)
 
     for k, (name, run) in enumerate(strategies(), start=2):
         if should_stop is not None and should_stop():
+            break
+        if deadline is not None and time.monotonic() >= deadline:
+            say(f"the time limit ({limit:g} s) is reached: no more attempts")
             break
         try:
             cand = run()

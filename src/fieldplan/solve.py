@@ -77,20 +77,26 @@ def solve_transcription(
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     solver_options: dict[str, Any] | None = None,
+    deadline: float | None = None,
 ) -> Plan:
-    """Solve the NLP from an initial guess with IPOPT and return the Plan."""
+    """Solve the NLP from an initial guess and return the Plan.
+
+    ``deadline`` (``time.monotonic``) is when the whole solve must end (default: the
+    scenario's ``time_limit`` from the start of each solver round)."""
     scenario = tr.scenario
     method_extra: dict[str, Any] = {}
     failed_eval = None
     if tr.solve is not None:  # the method runs its own solve loop
         setup = 0.0
         t1 = time.perf_counter()
-        z, rs, iters, method_extra = tr.solve(guess, progress=progress, should_stop=should_stop)
+        z, rs, iters, method_extra = tr.solve(
+            guess, progress=progress, should_stop=should_stop, deadline=deadline
+        )
         z = np.asarray(z, dtype=float).ravel()
     else:
         t0 = time.perf_counter()
         cb = IterationCallback(tr.blocks.total, len(tr.lbg), tr.violation, progress, should_stop)
-        opts = ipopt_options(scenario)
+        opts = ipopt_options(scenario, deadline)
         opts["iteration_callback"] = cb
         opts.update(solver_options or {})
         solver = ca.nlpsol("fieldplan", "ipopt", tr.nlp, opts)
@@ -173,6 +179,7 @@ def plan_scenario(
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     guess: InitialGuess | None = None,
+    deadline: float | None = None,
 ) -> Plan:
     """Plan a scenario: build the model and the NLP, initialize, solve.
 
@@ -190,7 +197,12 @@ def plan_scenario(
         Polled at every iteration; returning True stops the solve (status interrupted).
     guess
         An initial guess to start from instead of running the initializer.
+    deadline
+        ``time.monotonic`` time by which everything must end (default: the scenario's
+        ``time_limit`` from now, so that it bounds build, initialization and solve).
     """
+    if deadline is None and scenario.plan.time_limit is not None:
+        deadline = time.monotonic() + scenario.plan.time_limit
     changes: dict[str, Any] = {}
     if init is not None:
         changes["init"] = init
@@ -206,7 +218,9 @@ def plan_scenario(
     tr = build_transcription(scenario, model)
     if guess is None:
         guess = make_guess(scenario, model)
-    return solve_transcription(tr, guess, progress=progress, should_stop=should_stop)
+    return solve_transcription(
+        tr, guess, progress=progress, should_stop=should_stop, deadline=deadline
+    )
 
 
 __all__ = [

@@ -50,7 +50,7 @@ from ..model.fields import stacked_gains
 from ..notation import pair_indices
 from ..scenario import Scenario
 from .fast_nlp import FastProblem, FastSettings, build_fast_problem, nearest_coils
-from .ipopt import IterationCallback, ipopt_options
+from .ipopt import IterationCallback, ipopt_options, remaining
 from .transcription import Transcription
 
 #: Fewest and most knots of the coarse path used for the warm start.
@@ -249,9 +249,9 @@ def local_force_error(tr: Transcription, z: np.ndarray, slots: np.ndarray) -> fl
     return float(np.max(np.abs(exact - near) / tr.scaling.force[None, :, None]))
 
 
-def fast_ipopt_options(scenario: Scenario) -> dict[str, Any]:
+def fast_ipopt_options(scenario: Scenario, deadline: float | None = None) -> dict[str, Any]:
     """IPOPT options of the fast method (the baseline's, MUMPS without its own scaling)."""
-    opts = ipopt_options(scenario)
+    opts = ipopt_options(scenario, deadline)
     opts["ipopt.mumps_scaling"] = 0
     opts["ipopt.mumps_permuting_scaling"] = 0
     return opts
@@ -288,8 +288,8 @@ def build_fast(
     """The fast method: :func:`~fieldplan.solvers.fast_nlp.build_fast_problem` with
     :func:`solve_fast` bound as its solve loop."""
     tr = build_fast_problem(scenario, model, settings=settings)
-    tr.solve = lambda guess, progress=None, should_stop=None: solve_fast(
-        tr, guess, progress, should_stop
+    tr.solve = lambda guess, progress=None, should_stop=None, deadline=None: solve_fast(
+        tr, guess, progress, should_stop, deadline=deadline
     )
     return tr
 
@@ -300,6 +300,7 @@ def solve_fast(
     progress: Callable[[Any], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     solver_options: dict[str, Any] | None = None,
+    deadline: float | None = None,
 ) -> tuple[np.ndarray, str, int, dict[str, Any]]:
     """Solve the fast transcription from an initial guess.
 
@@ -315,6 +316,9 @@ def solve_fast(
         Polled at every iteration; True stops the solve (``User_Requested_Stop``).
     solver_options
         Extra ``nlpsol`` options (override the defaults).
+    deadline
+        ``time.monotonic`` time by which every round together must end (default: each
+        round gets the scenario's ``time_limit``).
 
     Returns
     -------
@@ -366,6 +370,10 @@ def solve_fast(
     extra["round_iterations"] = []
     extra["round_time"] = []
     for rnd in range(settings.max_rounds + 2):
+        left = remaining(deadline)
+        if left is not None and left <= 0:  # the time limit covers every round
+            status = "Maximum_WallTime_Exceeded"
+            break
         t0 = time.perf_counter()
         stage = None
         if local:
@@ -383,7 +391,7 @@ def solve_fast(
             offset=iterations,
             start=start,
         )
-        opts = fast_ipopt_options(scenario)
+        opts = fast_ipopt_options(scenario, deadline)
         opts.update(fns.solver_options())
         if progress is not None or should_stop is not None:  # costs ~10 ms per iteration
             opts["iteration_callback"] = cb

@@ -464,16 +464,33 @@ def solver_options(s: Shape, scenario: Scenario, warm: bool) -> dict[str, Any]:
     }
 
 
+#: Solvers set up in this process, by file: replans and sweeps of one shape reuse them.
+_LOADED: dict[str, ca.Function] = {}
+_LOADED_MAX = 4
+
+
 def load_solver(lib: CompiledLibrary, opts: dict[str, Any]) -> tuple[ca.Function, bool]:
-    """The FATROP solver of a compiled library with ``opts``, and whether it came from the
-    cache.
+    """The FATROP solver of a compiled library with ``opts``, and whether it came from a
+    cache (this process's, or the file beside the library).
 
     CasADi's FATROP interface spends most of its set-up checking the block structure
     (``FatropInterface::blocksparsity``: 8 s of 9 s for eight balls, N = 201); the set-up
     solver is therefore saved beside the library (``Function.save``, keyed by the options)
-    and loaded (0.6 s) by later runs of the same shape and options.
+    and loaded (0.6 s) by later runs of the same shape and options, and kept in memory for
+    later solves in the same process.
     """
     path = lib.path.with_name(f"{lib.path.stem}_{shape_key(sorted(opts.items()))}.casadi")
+    if str(path) in _LOADED:
+        return _LOADED[str(path)], True
+    solver = _load_or_set_up(lib, opts, path)
+    if len(_LOADED) >= _LOADED_MAX:
+        _LOADED.pop(next(iter(_LOADED)))
+    _LOADED[str(path)] = solver[0]
+    return solver
+
+
+def _load_or_set_up(lib: CompiledLibrary, opts: dict[str, Any],
+                    path: Path) -> tuple[ca.Function, bool]:
     if path.exists():
         try:
             return ca.Function.load(str(path)), True
@@ -586,8 +603,8 @@ def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     shape = Shape.of(scenario, model)
     tr.options["_fatrop_shape"] = shape
     tr.build_time += time.perf_counter() - t0 - tr.build_time
-    tr.solve = lambda guess, progress=None, should_stop=None: solve_fatrop(
-        tr, guess, progress, should_stop
+    tr.solve = lambda guess, progress=None, should_stop=None, deadline=None: solve_fatrop(
+        tr, guess, progress, should_stop, deadline
     )
     return tr
 
@@ -597,10 +614,16 @@ def solve_fatrop(
     guess: InitialGuess,
     progress: Callable[[Any], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
+    deadline: float | None = None,
 ) -> tuple[np.ndarray, str, int, dict[str, Any]]:
-    """Solve with FATROP from the fast method's warm start; IPOPT if FATROP fails."""
+    """Solve with FATROP from the fast method's warm start; IPOPT if FATROP fails.
+
+    ``deadline`` (``time.monotonic``) bounds compile, set-up and solve together (default:
+    the scenario's ``time_limit`` from now)."""
     start = time.perf_counter()
     scenario = tr.scenario
+    if deadline is None and scenario.plan.time_limit is not None:
+        deadline = time.monotonic() + scenario.plan.time_limit
     shape: Shape = tr.options["_fatrop_shape"]
     lay = StageLayout.of(shape)
     extra: dict[str, Any] = {}
@@ -631,8 +654,6 @@ def solve_fatrop(
     guard = _Guard(lib.path, lay.n_w)
     extra["setup_time"] = time.perf_counter() - t2
     extra["blasfeo_in_use"] = blasfeo.in_use()
-    tl = scenario.plan.time_limit
-    deadline = time.monotonic() + max(tl - (time.perf_counter() - start), 0.0) if tl else None
     inverse = np.empty_like(perm)
     inverse[perm] = np.arange(len(perm))
 
@@ -667,7 +688,7 @@ def solve_fatrop(
         # FATROP failed: IPOPT (the fast method) from the same warm start, logged
         log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
         extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
-        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop)
+        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop, deadline=deadline)
         iterations += it2
         extra.update({f"ipopt_{k}": v for k, v in fx.items() if not k.startswith("_")})
         tr.options["solver_name"] = "fatrop+ipopt"

@@ -93,8 +93,14 @@ class IterationCallback(ca.Callback):
         return [1 if stop else 0]
 
 
-def ipopt_options(scenario: Scenario) -> dict[str, Any]:
-    """IPOPT options (MUMPS, exact Hessian) from the scenario's settings."""
+def remaining(deadline: float | None) -> float | None:
+    """Seconds left until ``deadline`` (a ``time.monotonic`` time), or None for none."""
+    return None if deadline is None else deadline - time.monotonic()
+
+
+def ipopt_options(scenario: Scenario, deadline: float | None = None) -> dict[str, Any]:
+    """IPOPT options (MUMPS, exact Hessian) from the scenario's settings; with a
+    ``deadline`` (``time.monotonic``) the wall-time limit is what is left of it."""
     p = scenario.plan
     opts: dict[str, Any] = {
         "ipopt.print_level": 0,
@@ -105,9 +111,12 @@ def ipopt_options(scenario: Scenario) -> dict[str, Any]:
         "ipopt.linear_solver": "mumps",
         "ipopt.mu_strategy": "adaptive",
     }
-    if p.time_limit is not None:
+    left = remaining(deadline)
+    if left is not None:
+        opts["ipopt.max_wall_time"] = max(left, 1e-3)
+    elif p.time_limit is not None:
         opts["ipopt.max_wall_time"] = p.time_limit
     return opts
 
 
-__all__ = ["IterationCallback", "ipopt_options"]
+__all__ = ["IterationCallback", "ipopt_options", "remaining"]
