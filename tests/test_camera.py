@@ -189,7 +189,13 @@ def _fake_platform(send: Any) -> tuple[threading.Thread, socket.socket, dict[str
         conn.send(pr.Kind.HELLO, pr.encode_hello(stand_in.hello()))
         msg = conn.receive(TIMEOUT)
         assert msg is not None and msg.kind == pr.Kind.START
-        send(conn, stand_in)
+        try:
+            send(conn, stand_in)
+        except pr.ConnectionClosed:
+            # the controller may stop on an early frame and close while frames are still
+            # being sent (a slow sending thread on a loaded machine): what it sent before
+            # closing is still read below
+            pass
         for _ in range(1000):
             try:
                 m = conn.receive(TIMEOUT)

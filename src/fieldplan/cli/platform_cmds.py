@@ -145,19 +145,24 @@ def _synthetic_camera(args: argparse.Namespace, scenario: Any) -> Any:
 
 def run_serve(args: argparse.Namespace) -> int:
     """``fieldplan platform serve``."""
+    from .. import api
     from ..files import atomic_write_text
     from ..platform.server import Faults, Occlusion, StandIn, listen
-    from .track import _scaled_noise, settings_from_args
 
     host, port = _address(args.listen, "--listen")
     scenario = _scenario(args.scenario)
-    ns = argparse.Namespace(
-        mismatch=args.mismatch, no_mismatch=args.no_mismatch, ideal=args.ideal,
-        noise=args.noise, delay=args.delay, delay_compensation=None, lqr="force",
-        filter_time=None, mode="feedback", no_observer=False, allocator="daqp",
+    # the plant of fieldplan track: its mismatch and delay, its camera noise scaled to a
+    # workspace smaller than Magman's (the controller options are the defaults, unused here)
+    options = api.TrackOptions(
+        mismatch=list(args.mismatch) or None, no_mismatch=args.no_mismatch, ideal=args.ideal,
+        noise=args.noise, delay=args.delay, log=False,
     )
-    settings = settings_from_args(ns, scenario.field.model)
-    settings = _scaled_noise(settings, ns, scenario.to_dict())
+    try:
+        settings = api.track_settings(options, scenario.field.model, scenario.to_dict())
+    except InputError as exc:
+        if exc.source in ("mismatch", "ideal", "noise", "delay"):
+            raise InputError("--" + exc.source, exc.key, exc.problem) from None
+        raise
     try:
         occ = tuple(Occlusion.parse(t) for t in args.occlude)
         faults = Faults(

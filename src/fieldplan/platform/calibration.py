@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..model import MonopoleField, build_model
+from ..model import ActuatorArray, MonopoleField, build_model
 from ..scenario import Scenario
 
 #: Relative standard deviation under which a per-object constant counts as identified.
@@ -160,7 +160,27 @@ def calibrated_document(scenario: Scenario, fit: Calibration) -> dict[str, Any]:
 
 
 class _Problem:
-    """The multiple-shooting residuals of one calibration."""
+    """The multiple-shooting residuals of one calibration.
+
+    ``B`` windows of ``W`` samples; ``D`` the dimension, ``A`` the actuator count.
+    """
+
+    actuators: ActuatorArray
+    c0: np.ndarray  # (M,) nominal c
+    b0: np.ndarray  # (M,) nominal b
+    me: np.ndarray  # (M,) effective masses
+    ts: float
+    per_object: bool
+    starts: np.ndarray  # (B,) first sample of each window
+    objs: np.ndarray  # (B,) object of each window
+    window: int
+    target: np.ndarray  # (B, W+1, D) camera positions (0 where not seen)
+    mask: np.ndarray  # (B, W+1) where a position was seen
+    v: np.ndarray  # (B, W, A) commands
+    n_groups: int
+    n_phys: int
+    dim: int
+    x0: np.ndarray  # (B * 2D,) initial window states
 
     def __init__(
         self, run: RecordedRun, scenario: Scenario, per_object: bool, window: int

@@ -193,9 +193,11 @@ def read_run(
             raise InputError(
                 src, "contact_events", f"pair {list(c.pair)} is not a pair of the {m} objects"
             )
-    for c in run.obstacle_contacts:
-        if not 0 <= c.object < m:
-            raise InputError(src, "obstacle_contact_events", f"object {c.object} is not one of {m}")
+    for oc in run.obstacle_contacts:
+        if not 0 <= oc.object < m:
+            raise InputError(
+                src, "obstacle_contact_events", f"object {oc.object} is not one of {m}"
+            )
     ens = run.ensemble
     if ens is not None and any(
         a.shape != (n, m) for a in (ens.error_low, ens.error_high, ens.error_mean)
@@ -334,7 +336,8 @@ def view_data(
     extent_pts = [pos.reshape(-1, dim), plan.actuators]
     extent = float(np.ptp(np.concatenate(extent_pts), axis=0).max()) or 1.0
     objects = []
-    scen_objects = scenario.get("objects") if isinstance(scenario.get("objects"), list) else []
+    raw_objects = scenario.get("objects")
+    scen_objects: list[Any] = raw_objects if isinstance(raw_objects, list) else []
     for j in range(m):
         so = (
             scen_objects[j]
