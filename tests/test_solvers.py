@@ -44,6 +44,7 @@ def test_backend_contract(backend, tmp_path, monkeypatch):
     # h = 0.05 s lets the balls touch between two knots (the checker looks there too)
     s = small_swap(sample_time=0.02, method=backend.name)
     assert isinstance(backend.capabilities, Capabilities)
+    assert backend.not_preferred(s) is None or isinstance(backend.not_preferred(s), str)
     if not supported(backend, s):
         pytest.skip(f"{backend.name}: {backend.unavailable()}")
     model = build_model(s)
@@ -72,6 +73,10 @@ def test_auto_picks_the_fastest_that_supports_the_scenario():
     assert b.name == "fast" and "free final time" in why
     b, why = choose_backend(free, "fatrop")  # asked for, cannot: the next one down that can
     assert b.name == "fast" and "fatrop does not handle a free final time" in why
+    one = problems.single_ball()
+    b, why = choose_backend(one)  # measured faster with IPOPT: auto passes FATROP over
+    assert b.name == "fast" and "passed over" in why
+    assert choose_backend(one, "fatrop")[0].name == "fatrop"  # asked for by name: taken
 
 
 # ------------------------------------------------------------------ FATROP

@@ -88,11 +88,22 @@ class Backend(Protocol):
     def unavailable(self) -> str | None:
         """Why the backend cannot run on this machine (None when it can)."""
 
+    def not_preferred(self, scenario: Scenario) -> str | None:
+        """Why ``method = "auto"`` passes over this backend for a scenario it handles
+        (measured to be slower there), or None."""
+
     def build(self, scenario: Scenario, model: Model) -> Transcription: ...
 
 
 _ALL = frozenset({"force", "command"})
 _INTEGRATORS = frozenset({"rk4", "euler"})
+
+
+#: ``method = "auto"`` takes FATROP from this many objects on. Measured
+#: (``benchmarks/results``): one ball, 1 s, N = 101: IPOPT (fast) 0.29 s, FATROP 0.56 s
+#: (loading its set-up solver and starting its thread cost more than the solve); two balls,
+#: N = 201: FATROP 3.7 s, IPOPT 6.6 s.
+FATROP_MIN_OBJECTS = 2
 
 
 @dataclass(frozen=True)
@@ -117,6 +128,11 @@ class FatropBackend:
             return "no C compiler for its kernels"
         return None
 
+    def not_preferred(self, scenario: Scenario) -> str | None:
+        if scenario.n_objects < FATROP_MIN_OBJECTS:
+            return "one object (IPOPT is faster there)"
+        return None
+
     def build(self, scenario: Scenario, model: Model) -> Transcription:
         from .fatrop import build_fatrop
 
@@ -136,6 +152,9 @@ class FastBackend:
     def unavailable(self) -> str | None:
         return None
 
+    def not_preferred(self, scenario: Scenario) -> str | None:
+        return None
+
     def build(self, scenario: Scenario, model: Model) -> Transcription:
         from .fast_ipopt import build_fast
 
@@ -153,6 +172,9 @@ class BaselineBackend:
     )
 
     def unavailable(self) -> str | None:
+        return None
+
+    def not_preferred(self, scenario: Scenario) -> str | None:
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
@@ -185,6 +207,11 @@ def choose_backend(scenario: Scenario, method: str | None = None) -> tuple[Backe
     skipped: list[str] = []
     for b in BACKENDS[start:]:
         why = b.capabilities.refuses(scenario) or b.unavailable()
+        if why is None and method == "auto":
+            slower = b.not_preferred(scenario)
+            if slower is not None:
+                skipped.append(f"{b.name} passed over for {slower}")
+                continue
         if why is None:
             if method == "auto":
                 note = f"method {b.name} (the fastest that handles this scenario"
