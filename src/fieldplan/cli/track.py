@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..tracking.disturbances import parse_disturbance
+from ..tracking.replan import STEPS, ReplanSettings
 from ..tracking.settings import (
     CLI_DELAY,
     CLI_MISMATCH,
@@ -165,6 +167,66 @@ def register(subparsers: Any) -> None:
         default="daqp",
         help="allocation QP solver (default daqp)",
     )
+    r = p.add_argument_group("replanning, disturbances and metrics")
+    r.add_argument(
+        "--replan",
+        type=float,
+        metavar="PERIOD",
+        default=None,
+        help="replan every PERIOD s from the estimated state, warm-started from the plan in "
+        "force (a replan takes over after its compute time, rounded up to whole samples; a "
+        "replan that fails or takes longer than PERIOD leaves the old plan in force)",
+    )
+    r.add_argument(
+        "--replan-horizon",
+        type=float,
+        metavar="H",
+        default=None,
+        help="receding horizon of H s, rejoining the plan in force at t + H (default: "
+        "shrinking, to the plan's final time)",
+    )
+    r.add_argument(
+        "--replan-latency",
+        metavar="measured|fixed:S",
+        default="measured",
+        help="takeover after the measured compute time (default) or after a fixed S s "
+        "(deterministic, for comparisons)",
+    )
+    r.add_argument(
+        "--replan-step",
+        choices=STEPS,
+        default="full",
+        help="full: a warm-started solve to convergence within PERIOD (default); rti: "
+        "--replan-iterations solver iterations, the iterate used when nearly feasible",
+    )
+    r.add_argument(
+        "--replan-iterations",
+        type=int,
+        metavar="K",
+        default=3,
+        help="iterations of an rti step (default 3)",
+    )
+    r.add_argument(
+        "--disturb",
+        metavar="SPEC",
+        action="append",
+        default=[],
+        help="a disturbance of the plant (repeatable): kick:object=K,t=T,dv=[vx,vy]; "
+        "stick:object=K,t0=A,t1=B; drift:object=K,force=[Fx,Fy]",
+    )
+    r.add_argument(
+        "--settle",
+        type=float,
+        metavar="S",
+        default=0.5,
+        help="keep running S s past the plan's end, holding its final reference; the goal "
+        "error is reported at the plan's end and S s later (default 0.5)",
+    )
+    r.add_argument(
+        "--compare",
+        action="store_true",
+        help="with --replan: also run the same seeds without replanning and print both",
+    )
     p.set_defaults(func=run_track)
 
 
@@ -194,9 +256,25 @@ def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") 
     comp = delay if args.delay_compensation is None else args.delay_compensation
     if comp < 0:
         raise InputError("--delay-compensation", None, f"must be >= 0, got {comp}")
+    replan = replan_from_args(args)
+    for spec in getattr(args, "disturb", []):
+        try:
+            parse_disturbance(spec)
+        except ValueError as exc:
+            raise InputError("--disturb", None, str(exc)) from None
+    settle = float(getattr(args, "settle", 0.0))
+    if not (math.isfinite(settle) and 0 <= settle <= 60):
+        raise InputError("--settle", None, f"must be between 0 and 60 s, got {settle:g}")
     try:
         return TrackSettings(
-            plant=PlantSettings(mismatch=mismatch, noise=noise, delay=delay),
+            settle=settle,
+            replan=replan,
+            plant=PlantSettings(
+                mismatch=mismatch,
+                noise=noise,
+                delay=delay,
+                disturbances=tuple(getattr(args, "disturb", [])),
+            ),
             controller=ControllerSettings(
                 lqr_input=args.lqr,
                 filter_time=args.filter_time,
@@ -210,6 +288,28 @@ def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") 
         )
     except ValueError as exc:
         raise InputError("options", None, str(exc)) from None
+
+
+def replan_from_args(args: argparse.Namespace) -> ReplanSettings | None:
+    """The :class:`ReplanSettings` of ``--replan ...`` (``None`` without ``--replan``)."""
+    period = getattr(args, "replan", None)
+    if period is None:
+        for opt in ("replan_horizon",):
+            if getattr(args, opt, None) is not None:
+                raise InputError("--replan-horizon", None, "needs --replan PERIOD")
+        if getattr(args, "compare", False):
+            raise InputError("--compare", None, "needs --replan PERIOD")
+        return None
+    try:
+        return ReplanSettings(
+            period=period,
+            horizon=args.replan_horizon,
+            latency=args.replan_latency,
+            step=args.replan_step,
+            iterations=args.replan_iterations,
+        )
+    except ValueError as exc:
+        raise InputError("--replan", None, str(exc)) from None
 
 
 def _scaled_noise(
@@ -293,6 +393,12 @@ def run_track(args: argparse.Namespace) -> int:
         Tracker(plan, settings)  # validates the plan against its scenario before any work
     except (ValueError, InputError) as exc:
         raise InputError(args.plan, "scenario", str(exc)) from None
+    dim = plan.states.shape[2] // 2
+    for spec in settings.plant.disturbances:
+        try:
+            parse_disturbance(spec).check(plan.n_objects, dim)
+        except ValueError as exc:
+            raise InputError("--disturb", None, str(exc)) from None
 
     seeds = [args.seed + i for i in range(args.runs)]
     cpus = os.cpu_count() or 1
@@ -317,7 +423,20 @@ def run_track(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+    if settings.replan is not None:
+        rp = settings.replan
+        print(
+            f"fieldplan track: replanning every {rp.period:g} s "
+            f"({'shrinking horizon' if rp.horizon is None else f'receding {rp.horizon:g} s'}, "
+            f"{rp.step} step, latency {rp.latency}); a replan of "
+            f"{plan.n_objects} objects takes seconds with the current solver",
+            file=sys.stderr,
+            flush=True,
+        )
     outcomes, ensemble = track_many(plan, settings, seeds, workers=workers, progress=progress)
+    interrupted = any(o.run is not None and o.run.interrupted for o in outcomes) or (
+        len(outcomes) < len(seeds)
+    )
     failed = [o for o in outcomes if o.run is None]
     for o in failed:
         print(f"fieldplan track: run with seed {o.seed} failed: {o.error}", file=sys.stderr)
@@ -332,6 +451,19 @@ def run_track(args: argparse.Namespace) -> int:
         main = main.with_ensemble(ensemble)
     main.save(args.output)
     print(summary_table(main))
+    if interrupted:
+        print(
+            f"fieldplan track: interrupted; wrote the run so far to {args.output} "
+            f"(marked interrupted)",
+            file=sys.stderr,
+        )
+        return EXIT_CONTACT_OR_FAILED
+    if args.compare and settings.replan is not None:
+        print("\nthe same seeds without replanning:", file=sys.stderr, flush=True)
+        plain = replace(settings, replan=None)
+        others, _ = track_many(plan, plain, seeds, workers=workers, progress=progress)
+        done = [o.run for o in others if o.run is not None]
+        print(compare_table([o.run for o in outcomes if o.run is not None], done))
     if args.plot:
         from ..plots.run import plot_run
 
@@ -346,34 +478,122 @@ def run_track(args: argparse.Namespace) -> int:
     return EXIT_CONTACT_OR_FAILED if (contacts or failed) else EXIT_OK
 
 
+def length_unit(size: float) -> tuple[str, float]:
+    """The unit lengths are printed in for a workspace of ``size`` m: ``("mm", 1e3)`` from
+    1 cm up, ``("um", 1e6)`` below (a micro-scale platform), ``("m", 1)`` from 10 m."""
+    if not (math.isfinite(size) and size > 0) or 0.01 <= size < 10:
+        return "mm", 1e3
+    if size < 0.01:
+        return "um", 1e6
+    return "m", 1.0
+
+
+def compare_table(with_replan: list[Any], without: list[Any]) -> str:
+    """Side by side: the same seeds with and without replanning."""
+    unit, f = length_unit(with_replan[0].workspace_size if with_replan else 0.2)
+    rows = [
+        f"{'':26s} {'with replanning':>16} {'without':>10}",
+    ]
+
+    def col(runs: list[Any], what: str) -> str:
+        if not runs:
+            return "-"
+        if what == "nrmse":
+            return f"{100 * np.mean([np.mean(r.nrmse) for r in runs]):.3f} %"
+        if what == "contacts":
+            return str(sum(r.n_contacts for r in runs))
+        if what == "end":
+            return f"{f * max(float(np.max(r.goal_errors(r.plan_end))) for r in runs):.2f}"
+        if what == "settled":
+            return f"{f * max(float(np.max(r.goal_errors(r.times[-1]))) for r in runs):.2f}"
+        if what == "within2":
+            ok = sum(bool(np.all(r.goal_errors(r.times[-1]) <= 2e-3)) for r in runs)
+            return f"{ok}/{len(runs)}"
+        return "-"
+
+    for label, what in (
+        ("mean NRMSE", "nrmse"),
+        ("contacts (all runs)", "contacts"),
+        (f"worst goal error at end {unit}", "end"),
+        (f"worst goal error +settle {unit}", "settled"),
+        ("runs all within 2 mm", "within2"),
+    ):
+        rows.append(f"{label:26s} {col(with_replan, what):>16} {col(without, what):>10}")
+    return "\n".join(rows)
+
+
 def summary_table(run: Any) -> str:
-    """The compact per-ball table and overall figures printed by ``fieldplan track``."""
+    """The compact per-ball table and overall figures printed by ``fieldplan track``.
+
+    Lengths are in the unit of :func:`length_unit` for the workspace's size (mm on Magman,
+    um on a micro-scale platform)."""
     ens = run.ensemble
+    unit, f = length_unit(run.workspace_size)
+    end = run.plan_end if run.plan_end is not None else float(run.times[-1])
+    settle = float(run.times[-1]) - end
+    at_end = run.goal_errors(end)
+    at_last = run.goal_errors(float(run.times[-1]))
+    goal_hdr = f"{'goal err ' + unit:>12} {f'+{settle:.2g} s':>8}" if settle > 1e-9 else (
+        f"{'goal err ' + unit:>12}"
+    )
+
+    def goal_cols(j: int) -> str:
+        out = f"{f * at_end[j]:12.2f}"
+        return out + (f" {f * at_last[j]:8.2f}" if settle > 1e-9 else "")
+
     lines = []
     if ens is None:
-        lines.append(f"{'ball':>4} {'NRMSE %':>9} {'max err mm':>11} {'final err mm':>13}")
+        lines.append(f"{'ball':>4} {'NRMSE %':>9} {'max err ' + unit:>11} {goal_hdr}")
         for j in range(run.n_objects):
             lines.append(
-                f"{j:>4} {100 * run.nrmse[j]:9.3f} {1e3 * run.max_error[j]:11.2f} "
-                f"{1e3 * run.final_error[j]:13.2f}"
+                f"{j:>4} {100 * run.nrmse[j]:9.3f} {f * run.max_error[j]:11.2f} {goal_cols(j)}"
             )
         lines.append(f"mean {100 * float(np.mean(run.nrmse)):9.3f}")
     else:
         k = ens.runs
         lines.append(
             f"{'ball':>4} {'NRMSE % (seed ' + str(run.settings.get('seed')) + ')':>18} "
-            f"{'mean of ' + str(k):>11} {'min..max':>15} {'max err mm':>11} {'final err mm':>13}"
+            f"{'mean of ' + str(k):>11} {'min..max':>15} {'max err ' + unit:>11} {goal_hdr}"
         )
         for j in range(run.n_objects):
             col = 100 * ens.nrmse[:, j]
             lines.append(
                 f"{j:>4} {100 * run.nrmse[j]:18.3f} {col.mean():11.3f} "
-                f"{col.min():7.3f}..{col.max():<7.3f} {1e3 * run.max_error[j]:11.2f} "
-                f"{1e3 * run.final_error[j]:13.2f}"
+                f"{col.min():7.3f}..{col.max():<7.3f} {f * run.max_error[j]:11.2f} "
+                f"{goal_cols(j)}"
             )
         lines.append(
             f"mean {100 * float(np.mean(run.nrmse)):18.3f} {100 * float(np.mean(ens.nrmse)):11.3f}"
         )
+        if ens.goal_error_at_run_end is not None and ens.goal_error_at_run_end.size:
+            worst_end = f * float(np.nanmax(ens.goal_error_at_end))
+            worst_last = f * float(np.nanmax(ens.goal_error_at_run_end))
+            lines.append(
+                f"worst goal error over {k} runs: {worst_end:.2f} {unit} at the plan's end, "
+                f"{worst_last:.2f} {unit} at the run's end"
+            )
+    rep = (ens.replan if ens is not None else None) or run.replan_metrics().get("replan")
+    if rep:
+        lines.append(
+            f"replans {rep['replans']}{' (all runs)' if ens is not None else ''}: applied "
+            f"{rep['applied']}, late {rep['late']}, failed {rep['failed']}"
+            + (f", unused {rep['unused']}" if rep.get("unused") else "")
+            + (
+                f"; latency median {1e3 * rep['latency_median']:.0f} ms, p95 "
+                f"{1e3 * rep['latency_p95']:.0f} ms, max {1e3 * rep['latency_max']:.0f} ms"
+                if "latency_median" in rep
+                else ""
+            )
+        )
+        if ens is None and run.in_force:
+            spans = ", ".join(
+                f"{e['plan']}: {float(e['from']):.2f}-{float(e['until']):.2f} s"
+                for e in run.in_force
+                if e.get("until") is not None
+            )
+            lines.append(f"plans in force: {spans}")
+    if run.disturbances:
+        lines.append("disturbances: " + "; ".join(d["spec"] for d in run.disturbances))
     clear = run.min_clearance
     lines.append(
         f"contacts {run.n_contacts}"
@@ -385,7 +605,7 @@ def summary_table(run: Any) -> str:
         )
         + f", saturated steps {run.saturated_steps}/{len(run.saturated)}"
         + (f" (all runs: {int(ens.saturated_steps.sum())})" if ens is not None else "")
-        + (f", min clearance {1e3 * clear:.2f} mm" if math.isfinite(clear) else "")
+        + (f", min clearance {f * clear:.2f} {unit}" if math.isfinite(clear) else "")
         + f", allocation median {run.allocation_median_ms:.3f} ms"
         + (f", failed runs {ens.failed}" if ens is not None and ens.failed else "")
         + (f", allocation fallbacks {run.allocation_fallbacks}" if run.allocation_fallbacks else "")

@@ -26,7 +26,10 @@ of :class:`~fieldplan.tracking.settings.PlantSettings`:
 - static obstacles (``scenario.obstacles``): an object that reaches one is put back on its
   surface (centre one radius away, along the gradient of ``Obstacle.distance``) and its
   velocity into the obstacle is set to zero: it stops there like at a wall (no reflection).
-  Each touch is counted once, as an :class:`ObstacleContact`.
+  Each touch is counted once, as an :class:`ObstacleContact`;
+- disturbances (``PlantSettings.disturbances``, :mod:`fieldplan.tracking.disturbances`): a
+  kick adds to a velocity at the fine step of its time, a stick holds an object still over an
+  interval, a drift adds a constant force.
 
 Every random draw comes from ``numpy.random.default_rng(seed)``.
 """
@@ -212,6 +215,7 @@ class SimulatedPlatform:
         model: Model | None = None,
     ) -> None:
         from ..model import build_model
+        from .disturbances import DisturbanceState, parse_disturbances
 
         self.settings = settings or PlantSettings()
         self.sample_time = float(sample_time)
@@ -238,6 +242,10 @@ class SimulatedPlatform:
                 ScaledField(field, self._gain_factors(m)) if (mm.gain or mm.gain_spread) else field
             )
         self.dim = scenario.dim
+        #: the disturbances of ``settings.disturbances`` (kicks, sticks, drifts)
+        self.disturbances = DisturbanceState(
+            parse_disturbances(self.settings.disturbances), m, self.dim
+        )
         self.radii = scenario.radii()
         self.mass = np.array([o.mass for o in scenario.objects])
         self.effective_mass = model.effective_masses()
@@ -331,6 +339,8 @@ class SimulatedPlatform:
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(p', vel')`` of every body under the held command ``v``."""
         force = field_forces(self.field, p, v)
+        if self.disturbances.has_drift:
+            force = force + self.disturbances.drift
         if np.any(self._drag):
             force = force - self._drag[:, None] * vel
         acc = force / self._mass_div[:, None]
@@ -355,6 +365,10 @@ class SimulatedPlatform:
             speed = np.linalg.norm(vel, axis=1)
             keep = np.where(speed > loss, 1.0 - loss / np.maximum(speed, 1e-300), 0.0)
             vel = vel * keep[:, None]
+        if self.disturbances.items:
+            s[:, 0::2], s[:, 1::2] = p, vel
+            self.disturbances.after_step(s, self.time + dt)
+            p, vel = s[:, 0::2].copy(), s[:, 1::2].copy()
         moving = vel
         if self._any_overdamped:
             self._od_velocity = np.where(self._overdamped[:, None], (p - p0) / dt, 0.0)

@@ -78,6 +78,11 @@ class Ensemble:
         ``(K,)`` per run.
     failed
         Number of runs that raised instead of finishing (not in the arrays).
+    goal_error_at_end, goal_error_at_run_end
+        ``(K, M)`` distance from the goal at the plan's final time and at the run's end, m.
+    replan
+        Replans of all runs together (:func:`~fieldplan.tracking.replan.latency_summary`),
+        or ``None`` without replanning.
     """
 
     seeds: np.ndarray
@@ -88,8 +93,16 @@ class Ensemble:
     contacts: np.ndarray
     saturated_steps: np.ndarray
     failed: int = 0
+    goal_error_at_end: np.ndarray | None = None
+    goal_error_at_run_end: np.ndarray | None = None
+    replan: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
+        for name in ("goal_error_at_end", "goal_error_at_run_end"):
+            if getattr(self, name) is not None:
+                arr = np.array(getattr(self, name), dtype=float)
+                arr.setflags(write=False)
+                object.__setattr__(self, name, arr)
         _freeze(
             self,
             (
@@ -111,7 +124,13 @@ class Ensemble:
     @classmethod
     def of(cls, runs: list[Run], failed: int = 0) -> Ensemble:
         """The summary of finished runs of one plan."""
-        errs = np.stack([r.errors() for r in runs])
+        n = min(len(r.times) for r in runs)  # an interrupted run is shorter
+        errs = np.stack([r.errors()[:n] for r in runs])
+        replan = None
+        if any(r.replans for r in runs):
+            from .replan import latency_summary
+
+            replan = latency_summary([e for r in runs for e in r.replans])
         return cls(
             seeds=np.array([r.settings.get("seed", -1) for r in runs], dtype=float),
             nrmse=np.stack([r.nrmse for r in runs]),
@@ -121,6 +140,9 @@ class Ensemble:
             contacts=np.array([r.n_contacts for r in runs], dtype=float),
             saturated_steps=np.array([r.saturated_steps for r in runs], dtype=float),
             failed=failed,
+            goal_error_at_end=np.stack([r.goal_errors(r.plan_end or r.times[-1]) for r in runs]),
+            goal_error_at_run_end=np.stack([r.goal_errors(r.times[-1]) for r in runs]),
+            replan=replan,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -133,12 +155,17 @@ class Ensemble:
             "contacts": [int(c) for c in self.contacts],
             "saturated_steps": [int(c) for c in self.saturated_steps],
             "failed": self.failed,
-        }
+        } | {
+            k: _nan_list(getattr(self, k))
+            for k in ("goal_error_at_end", "goal_error_at_run_end")
+            if getattr(self, k) is not None
+        } | ({"replan": dict(self.replan)} if self.replan is not None else {})
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Ensemble:
         args: dict[str, Any] = {
-            k: (v if k == "failed" else np.array(v, dtype=float)) for k, v in d.items()
+            k: (v if k in ("failed", "replan") else np.array(_none_nan(v), dtype=float))
+            for k, v in d.items()
         }
         return cls(**args)
 
@@ -192,6 +219,19 @@ class Run:
         The plan's scenario (plain dict).
     ensemble
         Summary of several runs (this run being one of them), or ``None``.
+    plan_end
+        The plan's final time, s (the run may go on past it, holding the final reference).
+    tracked
+        ``(N, M, 2D)`` the reference in force when the run replanned (``reference`` is the
+        plan that started), else ``None``.
+    replans
+        One record per replan (see :class:`~fieldplan.tracking.replan.ReplanSchedule`).
+    in_force
+        When each plan was in force: ``{"plan", "from", "until"}``.
+    disturbances
+        The plant's disturbances (:meth:`~fieldplan.tracking.disturbances.Disturbance.to_dict`).
+    interrupted
+        True when the run was stopped (Ctrl-C) before its end; the arrays hold what ran.
     """
 
     times: np.ndarray
@@ -216,8 +256,18 @@ class Run:
     ensemble: Ensemble | None = None
     obstacle_contacts: tuple[ObstacleContact, ...] = ()
     min_obstacle_clearance: float = math.nan
+    plan_end: float | None = None
+    tracked: np.ndarray | None = None
+    replans: tuple[Mapping[str, Any], ...] = ()
+    in_force: tuple[Mapping[str, Any], ...] = ()
+    disturbances: tuple[Mapping[str, Any], ...] = ()
+    interrupted: bool = False
 
     def __post_init__(self) -> None:
+        if self.tracked is not None:
+            tr = np.array(self.tracked, dtype=float)
+            tr.setflags(write=False)
+            object.__setattr__(self, "tracked", tr)
         _freeze(
             self,
             (
@@ -251,9 +301,12 @@ class Run:
         min_obstacle_clearance: float = math.nan,
     ) -> Run:
         """Assemble a run from the tracker's record."""
+        from .disturbances import parse_disturbances
+
+        dist = settings.get("plant", {}).get("disturbances", ()) if settings else ()
         return cls(
-            times=plan.times,
-            reference=plan.states,
+            times=record.get("times", plan.times),
+            reference=record.get("reference", plan.states),
             actual=record["actual"],
             measured=record["measured"],
             commands=record["commands"],
@@ -273,6 +326,12 @@ class Run:
             scenario=dict(plan.scenario),
             obstacle_contacts=obstacle_contacts,
             min_obstacle_clearance=min_obstacle_clearance,
+            plan_end=float(plan.horizon),
+            tracked=record.get("tracked"),
+            replans=tuple(record.get("replans", ())),
+            in_force=tuple(record.get("in_force", ())),
+            disturbances=tuple(d.to_dict() for d in parse_disturbances(tuple(dist))),
+            interrupted=bool(record.get("interrupted", False)),
         )
 
     # ------------------------------------------------------------------ metrics
@@ -334,7 +393,44 @@ class Run:
             "allocation_fallbacks": self.allocation_fallbacks,
             "obstacle_contacts": len(self.obstacle_contacts),
             "min_obstacle_clearance": _num(self.min_obstacle_clearance),
+        } | self.goal_metrics() | self.replan_metrics()
+
+    def goal_errors(self, t: float) -> np.ndarray:
+        """``(M,)`` distance of every object's true position from its goal at time ``t``
+        (the last sample at or before ``t``), m; NaN without goals in the scenario."""
+        try:
+            goals = np.array([o["goal"] for o in self.scenario["objects"]], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            return np.full(self.n_objects, math.nan)
+        k = int(np.searchsorted(self.times, t + 1e-9) - 1)
+        k = min(max(k, 0), len(self.times) - 1)
+        return np.linalg.norm(self.actual[k, :, 0::2] - goals, axis=-1)
+
+    def goal_metrics(self) -> dict[str, Any]:
+        """Goal error at the plan's final time and at the run's end (0.5 s later from the
+        command line), and the settling time after the plan's end."""
+        end = self.plan_end if self.plan_end is not None else float(self.times[-1])
+        last = float(self.times[-1])
+        return {
+            "plan_end": end,
+            "goal_error_at_end": _nan_list(self.goal_errors(end)),
+            "run_end": last,
+            "goal_error_at_run_end": _nan_list(self.goal_errors(last)),
         }
+
+    def replan_metrics(self) -> dict[str, Any]:
+        """Replan latency (median, p95, max), replans by outcome, time each plan was in
+        force (empty without replanning)."""
+        if not self.replans:
+            return {}
+        from .replan import latency_summary
+
+        out = latency_summary(list(self.replans))
+        out["in_force_seconds"] = [
+            float((e["until"] if e.get("until") is not None else self.times[-1]) - e["from"])
+            for e in self.in_force
+        ]
+        return {"replan": out}
 
     def with_ensemble(self, ensemble: Ensemble) -> Run:
         """A copy carrying the summary of several runs."""
@@ -382,6 +478,17 @@ class Run:
             doc["min_obstacle_clearance"] = self.min_obstacle_clearance
         if self.ensemble is not None:
             doc["ensemble"] = self.ensemble.to_dict()
+        if self.plan_end is not None:
+            doc["plan_end"] = self.plan_end
+        if self.tracked is not None:
+            doc["tracked"] = self.tracked.tolist()
+        if self.replans:
+            doc["replans"] = [dict(e) for e in self.replans]
+            doc["in_force"] = [dict(e) for e in self.in_force]
+        if self.disturbances:
+            doc["disturbances"] = [dict(d) for d in self.disturbances]
+        if self.interrupted:
+            doc["interrupted"] = True
         return doc
 
     def save(self, path: str | Path) -> None:
@@ -447,6 +554,12 @@ def run_from_dict(doc: Any, source: str = "<run>") -> Run:
                 for c in doc.get("obstacle_contact_events", [])
             ),
             min_obstacle_clearance=_none_nan(doc.get("min_obstacle_clearance")),
+            plan_end=float(doc["plan_end"]) if doc.get("plan_end") is not None else None,
+            tracked=np.array(doc["tracked"], dtype=float) if doc.get("tracked") else None,
+            replans=tuple(doc.get("replans", ())),
+            in_force=tuple(doc.get("in_force", ())),
+            disturbances=tuple(doc.get("disturbances", ())),
+            interrupted=bool(doc.get("interrupted", False)),
         )
     except KeyError as exc:
         raise InputError(source, str(exc.args[0]), "missing key") from None

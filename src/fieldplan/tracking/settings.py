@@ -42,6 +42,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from .replan import ReplanSettings
+
 #: Names accepted by ``--mismatch`` and :meth:`Mismatch.parse`, with their meaning.
 MISMATCH_HELP = {
     "c": "relative error of the field constant c of the plant vs the model (0.1 = +10 %)",
@@ -166,6 +168,8 @@ class PlantSettings:
         0.9 is typical of hardened steel balls.
     gravity
         m/s^2, for the rolling resistance.
+    disturbances
+        Spec strings of :mod:`fieldplan.tracking.disturbances` (kicks, sticks, drifts).
     """
 
     mismatch: Mismatch = field(default_factory=Mismatch)
@@ -174,6 +178,7 @@ class PlantSettings:
     fine_step: float = 0.001
     restitution: float = 0.9
     gravity: float = 9.81
+    disturbances: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.mismatch, Mismatch):
@@ -186,6 +191,10 @@ class PlantSettings:
             raise ValueError(f"fine_step must be in (0, 0.001] s, got {self.fine_step!r}")
         if not (0 <= self.restitution <= 1):
             raise ValueError(f"restitution must be in [0, 1], got {self.restitution!r}")
+        from .disturbances import parse_disturbances
+
+        object.__setattr__(self, "disturbances", tuple(str(d) for d in self.disturbances))
+        parse_disturbances(self.disturbances)
 
 
 @dataclass(frozen=True)
@@ -325,11 +334,23 @@ class AllocationSettings:
 
 @dataclass(frozen=True)
 class TrackSettings:
-    """Everything that decides a run, besides the plan and the seed."""
+    """Everything that decides a run, besides the plan and the seed.
+
+    ``settle`` (s, default 0) continues the run past the plan's end, holding its final
+    reference (the command line uses 0.5 s); ``replan`` (default ``None``: none) replans
+    while executing, see :class:`~fieldplan.tracking.replan.ReplanSettings`.
+    """
 
     plant: PlantSettings = field(default_factory=PlantSettings)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     allocation: AllocationSettings = field(default_factory=AllocationSettings)
+    settle: float = 0.0
+    replan: ReplanSettings | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.settle) and self.settle >= 0):
+            raise ValueError(f"settle must be a non-negative number of seconds, got "
+                             f"{self.settle!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (what run files store)."""
@@ -338,7 +359,7 @@ class TrackSettings:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any]) -> TrackSettings:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
-        _known(doc, "settings", {"plant", "controller", "allocation"})
+        _known(doc, "settings", {"plant", "controller", "allocation", "settle", "replan"})
         plant = dict(doc.get("plant", {}))
         _known(plant, "plant", {f.name for f in fields(PlantSettings)})
         mm = plant.pop("mismatch", {})
@@ -349,10 +370,17 @@ class TrackSettings:
             ctrl["q"] = tuple(ctrl["q"])
         alloc = dict(doc.get("allocation", {}))
         _known(alloc, "allocation", {f.name for f in fields(AllocationSettings)})
+        if "disturbances" in plant:
+            plant["disturbances"] = tuple(plant["disturbances"])
+        rep = doc.get("replan")
+        if rep is not None:
+            _known(rep, "replan", {f.name for f in fields(ReplanSettings)})
         return cls(
             plant=PlantSettings(mismatch=Mismatch(**mm), **plant),
             controller=ControllerSettings(**ctrl),
             allocation=AllocationSettings(**alloc),
+            settle=float(doc.get("settle", 0.0)),
+            replan=ReplanSettings(**rep) if rep is not None else None,
         )
 
 

@@ -43,6 +43,7 @@ from .allocation import (
 from .estimator import DisturbanceObserver, VelocityFilter
 from .lqr import body_gain, body_model
 from .platform import Platform, SimulatedPlatform, field_forces
+from .replan import Replanner, ReplanSchedule, make_replanner
 from .run import Run
 from .settings import TrackSettings
 
@@ -139,12 +140,22 @@ class Tracker:
                     x[j] = step[0] @ x[j] + step[1] @ f[j]
         return x
 
-    def execute(self, platform: Platform) -> dict[str, Any]:
-        """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`)."""
+    def execute(
+        self, platform: Platform, schedule: ReplanSchedule | None = None
+    ) -> dict[str, Any]:
+        """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`).
+
+        The run lasts the plan plus ``settings.settle`` seconds (the final reference held,
+        no planned force). With a ``schedule`` the reference is replanned on the way (see
+        :mod:`fieldplan.tracking.replan`): ``"tracked"`` in the record is the reference that
+        was in force. Ctrl-C ends the loop early; the record then holds the samples so far
+        and ``"interrupted": True``.
+        """
         plan = self.plan
         ctrl = self.settings.controller
         alloc = self.settings.allocation
-        ref = plan.states
+        ref, forces_ref, commands_ref = extended_reference(plan, self.settings.settle)
+        planned = ref.copy()
         n, m = ref.shape[:2]
         dim = self.model.dim
         allocator = make_allocator(alloc.solver, self.problem)
@@ -166,8 +177,9 @@ class Tracker:
         t_filter = float(ctrl.filter_time) if massive else self.sample_time  # type: ignore[arg-type]
         est = VelocityFilter(t_filter, self.sample_time, first, velocities=ref[0][:, 1::2])
         d = ctrl.delay_compensation
-        ref_pos = ref[..., 0::2]
-        ref_est = VelocityFilter(t_filter, self.sample_time, ref_pos[0], velocities=ref[0][:, 1::2])
+        ref_est = VelocityFilter(
+            t_filter, self.sample_time, ref[0][:, 0::2], velocities=ref[0][:, 1::2]
+        )
         observer = None
         if ctrl.disturbance_observer and ctrl.mode == "feedback":
             noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in __init__
@@ -175,82 +187,122 @@ class Tracker:
             observer = DisturbanceObserver(self.model.bodies, self.sample_time, first, noise, rate)
         d_hat = np.zeros((m, dim))
         p = first
-        for k in range(n - 1):
-            if k > 0:
-                p = platform.measure()
-            measured[k] = p
-            if simulated:
-                actual[k] = platform.state  # type: ignore[attr-defined]
-            x_hat = est.estimate(p)
-            if ctrl.mode == "open_loop":
-                v = np.asarray(plan.commands[k], dtype=float)
-                commands[k] = v
-                desired[k] = plan.forces[k]
-                achieved[k] = field_forces(field, p, v)
-                platform.apply(v)
-                continue
-            if observer is not None:
-                d_hat = observer.correct(p)
-            if d:
-                x_hat = self._predict(x_hat, achieved, k, d, d_hat)
-            if ctrl.filter_reference:
-                x_ref = ref_est.estimate(ref_pos[k])
-            else:
-                x_ref = ref[k]
-            err = x_hat - x_ref
-            u = plan.forces[k] - np.einsum("mij,mj->mi", self.gains, err) - d_hat
-            p_hat = x_hat[:, 0::2]
-            if ctrl.gain_position == "midpoint":
-                p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
-            else:
-                p_eval = p_hat
-            if self.linearization is None:
-                res = allocate(
-                    allocator,
-                    self.field_gains(p_eval),
-                    u,
-                    alloc.saturation_rtol,
-                    alloc.saturation_atol,
-                )
-            else:
-                planned = np.asarray(plan.commands[k], dtype=float)
-                previous = commands[k - 1] if k > 0 else planned
-                first, second = (
-                    (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
-                )
-                res = allocate_nonlinear(
-                    allocator,
-                    self.linearization,
-                    p_eval,
-                    u,
-                    first,
-                    alloc.gauss_newton,
-                    alloc.saturation_rtol,
-                    alloc.saturation_atol,
-                    alternatives=(second, self._probe),
-                )
-            commands[k] = res.commands
-            desired[k] = u
-            achieved[k] = res.achieved
-            saturated[k] = res.saturated
-            seconds[k] = res.seconds
-            if observer is not None:  # the force applied at the time the camera showed
-                observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
-            platform.apply(res.commands)
-        measured[n - 1] = platform.measure()
+        done = n - 1
+        try:
+            for k in range(n - 1):
+                if k > 0:
+                    p = platform.measure()
+                measured[k] = p
+                if simulated:
+                    actual[k] = platform.state  # type: ignore[attr-defined]
+                if schedule is not None:
+                    schedule.takeover(k, ref, forces_ref, commands_ref)
+                x_hat = est.estimate(p)
+                x_ref_f = ref_est.estimate(ref[k, :, 0::2])
+                if ctrl.mode == "open_loop":
+                    v = np.asarray(commands_ref[k], dtype=float)
+                    commands[k] = v
+                    desired[k] = forces_ref[k]
+                    achieved[k] = field_forces(field, p, v)
+                    if schedule is not None:
+                        schedule.start(k, x_hat + (ref[k] - x_ref_f))
+                    platform.apply(v)
+                    continue
+                if observer is not None:
+                    d_hat = observer.correct(p)
+                if d:
+                    x_hat = self._predict(x_hat, achieved, k, d, d_hat)
+                x_ref = x_ref_f if ctrl.filter_reference else ref[k]
+                if schedule is not None:
+                    # the estimate with the velocity filter's lag on the reference removed
+                    schedule.start(k, x_hat + (ref[k] - x_ref_f))
+                err = x_hat - x_ref
+                u = forces_ref[k] - np.einsum("mij,mj->mi", self.gains, err) - d_hat
+                p_hat = x_hat[:, 0::2]
+                if ctrl.gain_position == "midpoint":
+                    p_eval = p_hat + 0.5 * (ref[k + 1, :, 0::2] - ref[k, :, 0::2])
+                else:
+                    p_eval = p_hat
+                if self.linearization is None:
+                    res = allocate(
+                        allocator,
+                        self.field_gains(p_eval),
+                        u,
+                        alloc.saturation_rtol,
+                        alloc.saturation_atol,
+                    )
+                else:
+                    planned_v = np.asarray(commands_ref[k], dtype=float)
+                    previous = commands[k - 1] if k > 0 else planned_v
+                    one, two = (
+                        (planned_v, previous)
+                        if alloc.linearize_at == "plan"
+                        else (previous, planned_v)
+                    )
+                    res = allocate_nonlinear(
+                        allocator,
+                        self.linearization,
+                        p_eval,
+                        u,
+                        one,
+                        alloc.gauss_newton,
+                        alloc.saturation_rtol,
+                        alloc.saturation_atol,
+                        alternatives=(two, self._probe),
+                    )
+                commands[k] = res.commands
+                desired[k] = u
+                achieved[k] = res.achieved
+                saturated[k] = res.saturated
+                seconds[k] = res.seconds
+                if observer is not None:  # the force applied at the time the camera showed
+                    observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
+                platform.apply(res.commands)
+        except KeyboardInterrupt:
+            done = k  # steps 0..k-1 were applied; the state at k is the last one
+        measured[done] = platform.measure()
         if simulated:
-            actual[n - 1] = platform.state  # type: ignore[attr-defined]
-        return {
-            "measured": measured,
-            "actual": actual,
-            "commands": commands,
-            "desired_forces": desired,
-            "achieved_forces": achieved,
-            "saturated": saturated,
-            "allocation_seconds": seconds,
+            actual[done] = platform.state  # type: ignore[attr-defined]
+        if schedule is not None:
+            schedule.finish(done * self.sample_time)
+        keep = done + 1
+        rec: dict[str, Any] = {
+            "times": np.arange(keep) * self.sample_time,
+            "reference": planned[:keep],
+            "measured": measured[:keep],
+            "actual": actual[:keep],
+            "commands": commands[:done],
+            "desired_forces": desired[:done],
+            "achieved_forces": achieved[:done],
+            "saturated": saturated[:done],
+            "allocation_seconds": seconds[:done],
             "allocation_retries": int(getattr(allocator, "retries", 0)),
             "allocation_fallbacks": int(getattr(allocator, "fallbacks", 0)),
+            "interrupted": done < n - 1,
         }
+        if schedule is not None:
+            rec["tracked"] = ref[:keep]
+            rec["replans"] = schedule.events
+            rec["in_force"] = schedule.in_force
+        return rec
+
+
+def extended_reference(plan: Plan, settle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(states (N + S, M, 2D), forces (N + S - 1, M, D), commands (N + S - 1, A))``: the
+    plan followed by ``S = round(settle / Ts)`` samples holding its final position at rest,
+    with no planned force and zero commands."""
+    s = int(round(settle / plan.sample_time))
+    states = np.array(plan.states, dtype=float)
+    forces = np.array(plan.forces, dtype=float)
+    commands = np.array(plan.commands, dtype=float)
+    if s <= 0:
+        return states, forces, commands
+    hold = states[-1].copy()
+    hold[:, 1::2] = 0.0
+    states = np.concatenate([states, np.repeat(hold[None], s, axis=0)])
+    forces = np.concatenate([forces, np.zeros((s,) + forces.shape[1:])])
+    commands = np.concatenate([commands, np.zeros((s,) + commands.shape[1:])])
+    return states, forces, commands
 
 
 def track(
@@ -258,6 +310,7 @@ def track(
     settings: TrackSettings | None = None,
     seed: int = 0,
     initial_state: np.ndarray | None = None,
+    replanner: Replanner | None = None,
 ) -> Run:
     """Execute ``plan`` in closed loop on a :class:`SimulatedPlatform` and measure it.
 
@@ -271,6 +324,9 @@ def track(
         Seed of every random draw of the run.
     initial_state
         ``(M, 2D)`` true initial state of the plant (default: the plan's first state).
+    replanner
+        Used when ``settings.replan`` is set (default: :func:`~fieldplan.tracking.replan.
+        make_replanner` of those settings).
 
     Returns
     -------
@@ -288,7 +344,16 @@ def track(
         initial_state=x0,
         model=tracker.model,
     )
-    rec = tracker.execute(platform)
+    schedule = None
+    if settings.replan is not None:
+        schedule = ReplanSchedule(
+            settings.replan,
+            replanner or make_replanner(settings.replan),
+            tracker.scenario,
+            plan,
+            len(plan.times) + int(round(settings.settle / plan.sample_time)),
+        )
+    rec = tracker.execute(platform, schedule)
     return Run.from_record(
         plan=plan,
         scenario=tracker.scenario,

@@ -1,0 +1,549 @@
+"""Replanning while executing: the rest of the motion planned again from the estimated state.
+
+A :class:`Replanner` takes a :class:`ReplanRequest` (the scenario, the estimated state of every
+object, the current time, the plan in force and a time budget) and returns a
+:class:`ReplanResult` (a new plan whose knot 0 is the current time and whose first state is
+the estimate, or a failure, with the measured compute time). The tracker
+(:class:`~fieldplan.tracking.tracker.Tracker`) asks for one every ``ReplanSettings.period``
+and lets the new plan take over only after its compute time, rounded up to whole samples.
+
+The shifted problem (:func:`shifted_problem`) is a new scenario on the same sample time:
+
+- start = the estimate (positions clipped into the workspace, velocities as estimated);
+- horizon = the time left to the plan's final time (shrinking, the default), or
+  ``ReplanSettings.horizon`` (receding: the goal is then the plan in force at ``t + H``, its
+  position and velocity, or the scenario's goal where ``t + H`` lies past the plan's end);
+- everything else (bounds, margin, command bounds, goal discs, obstacles) as in the scenario;
+
+and the warm start is the plan in force from the current knot on (held at its final state
+past its end), with the multipliers of the plan's NLP shifted the same way
+(:func:`shift_duals`; only the fast method's record, ``Plan.duals["method"] == "fast"``, is
+understood, otherwise the start is primal only).
+
+Two implementations, both through :func:`fieldplan.solve.plan_scenario`:
+
+- :class:`WarmReplanner` (``step = "full"``): a warm-started IPOPT solve to the scenario's
+  tolerance, limited to the time budget (IPOPT's wall-time limit) when the latency is measured.
+- :class:`WarmReplanner` with ``step = "rti"``: a cheap real-time step, ``iterations``
+  IPOPT iterations from the warm start; the iterate is accepted when its constraint
+  violation is below ``accept_violation`` (the NLP's scaled units) even though it is not
+  converged.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..initializers import InitialGuess
+from ..plan import Plan
+from ..scenario import Scenario
+
+#: Steps a replanner can take per replan.
+STEPS = ("full", "rti")
+
+
+@dataclass(frozen=True)
+class ReplanSettings:
+    """When and how the tracker replans.
+
+    Attributes
+    ----------
+    period
+        Seconds between replans (rounded to whole samples).
+    horizon
+        ``None`` (default): shrinking, to the plan's final time. A number of seconds: a
+        receding horizon of that length (see the module docstring).
+    latency
+        ``"measured"`` (default): the new plan takes over after its measured compute time,
+        rounded up to whole samples; a replan longer than ``period`` is late. ``"fixed:S"``:
+        as if every replan took ``S`` seconds (deterministic: runs repeat exactly for a seed;
+        the solver then gets no wall-time limit, only its iteration limit).
+    step
+        ``"full"``: a warm-started solve to convergence within the budget; ``"rti"``: a few
+        iterations (``iterations``), the iterate accepted when nearly feasible.
+    iterations
+        IPOPT iterations of one ``"rti"`` step; also the iteration limit of ``"full"`` is
+        ``max_iter`` below.
+    max_iter
+        Iteration limit of a ``"full"`` replan.
+    accept_violation
+        Largest constraint violation (the NLP's scaling) of an accepted ``"rti"`` iterate.
+    min_horizon
+        No replan when less than this is left of the plan (shrinking horizon), s.
+    """
+
+    period: float
+    horizon: float | None = None
+    latency: str = "measured"
+    step: str = "full"
+    iterations: int = 3
+    max_iter: int = 200
+    accept_violation: float = 1e-6
+    min_horizon: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"replan period must be a positive number of seconds, got "
+                             f"{self.period!r}")
+        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"replan horizon must be a positive number of seconds, got "
+                             f"{self.horizon!r}")
+        parse_latency(self.latency)
+        if self.step not in STEPS:
+            raise ValueError(f"replan step must be one of {', '.join(STEPS)}, not {self.step!r}")
+        for name in ("iterations", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"replan {name} must be a whole number >= 1, got {v!r}")
+        if not self.accept_violation > 0 or not self.min_horizon >= 0:
+            raise ValueError("replan accept_violation must be positive, min_horizon >= 0")
+
+    @property
+    def fixed_latency(self) -> float | None:
+        """The fixed latency in seconds, or ``None`` when it is measured."""
+        return parse_latency(self.latency)
+
+
+def parse_latency(text: str) -> float | None:
+    """``"measured"`` -> ``None``; ``"fixed:0.03"`` -> ``0.03`` (``ValueError`` otherwise)."""
+    if text == "measured":
+        return None
+    kind, sep, value = str(text).partition(":")
+    if kind == "fixed" and sep:
+        try:
+            s = float(value)
+        except ValueError:
+            s = math.nan
+        if math.isfinite(s) and s >= 0:
+            return s
+    raise ValueError(f"replan latency must be 'measured' or 'fixed:SECONDS', not {text!r}")
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """What a replanner is given.
+
+    Attributes
+    ----------
+    scenario
+        The scenario the run executes (goals and limits).
+    estimate
+        ``(M, 2D)`` estimated state of every object at ``time``.
+    time
+        Now, s since the start of the run (a whole number of samples).
+    plan
+        The plan in force; its knot 0 is at ``plan_start``.
+    plan_start
+        Run time of the plan's knot 0, s.
+    horizon
+        Horizon to plan over, s (a whole number of samples).
+    budget
+        Wall time the replan may take, s, or ``None`` (no wall-time limit: deterministic).
+    """
+
+    scenario: Scenario
+    estimate: np.ndarray
+    time: float
+    plan: Plan
+    plan_start: float
+    horizon: float
+    budget: float | None
+
+
+@dataclass(frozen=True)
+class ReplanResult:
+    """What a replanner returns.
+
+    Attributes
+    ----------
+    plan
+        The new plan (knot 0 at the request's ``time``), or ``None`` when the replan failed.
+    seconds
+        Measured compute time, s.
+    iterations
+        Solver iterations.
+    status
+        ``"solved"``, or a few words on why the plan is refused.
+    """
+
+    plan: Plan | None
+    seconds: float
+    iterations: int = 0
+    status: str = "solved"
+
+
+@runtime_checkable
+class Replanner(Protocol):
+    """Plans the rest of the motion from an estimated state (see the module docstring)."""
+
+    name: str
+
+    def replan(self, request: ReplanRequest) -> ReplanResult:
+        """The new plan, or a failure, with the measured compute time."""
+        ...
+
+
+# ---------------------------------------------------------------------- the shifted problem
+
+
+def knot_of(t: float, sample_time: float) -> int:
+    """The knot index of time ``t`` on a grid of ``sample_time``."""
+    return int(round(t / sample_time))
+
+
+def sliced(values: np.ndarray, start: int, count: int, pad: np.ndarray | None = None) -> np.ndarray:
+    """``values[start : start + count]`` along axis 0, padded with ``pad`` (default: the last
+    row) past the end."""
+    v = np.asarray(values, dtype=float)
+    out = v[start : start + count]
+    missing = count - len(out)
+    if missing > 0:
+        fill = v[-1] if pad is None else np.asarray(pad, dtype=float)
+        out = np.concatenate([out, np.repeat(fill[None], missing, axis=0)])
+    return np.array(out)
+
+
+def shifted_problem(request: ReplanRequest) -> tuple[Scenario, InitialGuess]:
+    """The scenario and warm start of a replan (see the module docstring)."""
+    t0 = time.perf_counter()
+    sc, plan = request.scenario, request.plan
+    h = plan.sample_time
+    n = knot_of(request.horizon, h) + 1
+    if n < 2:
+        raise ValueError(f"replan horizon {request.horizon:g} s is shorter than one sample")
+    j = knot_of(request.time - request.plan_start, h)
+    d = sc.dim
+    lo, hi = sc.center_bounds()
+    est = np.array(request.estimate, dtype=float)
+    est[:, 0::2] = np.clip(est[:, 0::2], lo, hi)
+    states = sliced(plan.states, j, n)
+    if j + n > len(plan.times):  # past the plan's end: at rest at its final position
+        states[len(plan.times) - j :, :, 1::2] = 0.0
+    states[0] = est
+    m = sc.n_objects
+    commands = sliced(plan.commands, j, n - 1, pad=np.zeros(plan.commands.shape[1]))
+    forces = sliced(plan.forces, j, n - 1, pad=np.zeros((m, d)))
+    end = request.time + request.horizon
+    plan_end = request.plan_start + plan.horizon
+    objects = []
+    for k, o in enumerate(sc.objects):
+        start = tuple(float(x) for x in est[k, 0::2])
+        start_v = tuple(float(x) for x in est[k, 1::2])
+        if end < plan_end - 0.5 * h:  # receding: rejoin the plan in force at t + H
+            objects.append(
+                replace(
+                    o,
+                    start=start,
+                    start_velocity=start_v,
+                    goal=tuple(float(x) for x in states[-1, k, 0::2]),
+                    goal_velocity=tuple(float(x) for x in states[-1, k, 1::2]),
+                    goal_tolerance=0.0,
+                )
+            )
+        else:
+            objects.append(replace(o, start=start, start_velocity=start_v))
+    scenario = replace(
+        sc,
+        objects=tuple(objects),
+        plan=replace(sc.plan, horizon=(n - 1) * h, knots=None, max_horizon=None,
+                     time_weight=0.0, init="linear"),
+    )
+    guess = InitialGuess(
+        states=states,
+        commands=np.clip(commands, *sc.platform.command_bounds),
+        forces=forces,
+        horizon=(n - 1) * h,
+        init="warm:replan",
+        time=time.perf_counter() - t0,
+        duals=shift_duals(plan, j, n),
+    )
+    return scenario, guess
+
+
+def shift_duals(plan: Plan, start: int, n: int) -> dict[str, Any] | None:
+    """The multipliers of ``plan`` (the fast method's record) moved to a grid of ``n`` knots
+    starting at its knot ``start``, padded with zeros past its end; ``None`` when the plan
+    has none this function understands (then the warm start is primal only)."""
+    duals: Mapping[str, Any] | None = plan.duals
+    if not duals or duals.get("method") != "fast":
+        return None
+    try:
+        n_old, m, s = plan.states.shape
+        a = plan.commands.shape[1]
+        lam = np.asarray(duals["x"], dtype=float).ravel()
+        if lam.size != n_old * m * s + (n_old - 1) * a:  # a free final time, or unknown
+            return None
+        lam_x = lam[: n_old * m * s].reshape(n_old, m * s)
+        lam_v = lam[n_old * m * s :].reshape(n_old - 1, a)
+        zero = np.zeros
+        x = sliced(lam_x, start, n, pad=zero(m * s))
+        v = sliced(lam_v, start, n - 1, pad=zero(a))
+        stage = np.asarray(duals["stage"], dtype=float)
+        coll = np.asarray(duals["collision"], dtype=float)
+        return {
+            "method": "fast",
+            "x": np.concatenate([x.ravel(), v.ravel()]),
+            "stage": sliced(stage, start, n - 1, pad=zero(stage.shape[1])),
+            "pairs": np.asarray(duals["pairs"]),
+            "collision": sliced(coll, start, n - 1, pad=zero(coll.shape[1])),
+            "goal": np.asarray(duals["goal"], dtype=float),
+        }
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+# ---------------------------------------------------------------------- the replanners
+
+
+class WarmReplanner:
+    """Replans with :func:`fieldplan.solve.plan_scenario`, warm-started from the shifted plan.
+
+    Parameters
+    ----------
+    step
+        ``"full"`` or ``"rti"`` (see :class:`ReplanSettings`).
+    iterations
+        Iterations of an ``"rti"`` step.
+    max_iter
+        Iteration limit of a ``"full"`` replan.
+    accept_violation
+        Largest constraint violation of an accepted ``"rti"`` iterate.
+    """
+
+    def __init__(
+        self,
+        step: str = "full",
+        iterations: int = 3,
+        max_iter: int = 200,
+        accept_violation: float = 1e-6,
+    ) -> None:
+        if step not in STEPS:
+            raise ValueError(f"unknown replan step {step!r}")
+        self.step = step
+        self.iterations = iterations
+        self.max_iter = max_iter
+        self.accept_violation = accept_violation
+        self.name = f"ipopt-warm/{step}"
+
+    @classmethod
+    def from_settings(cls, settings: ReplanSettings) -> WarmReplanner:
+        """The replanner ``settings`` describe."""
+        return cls(settings.step, settings.iterations, settings.max_iter,
+                   settings.accept_violation)
+
+    def replan(self, request: ReplanRequest) -> ReplanResult:
+        from ..solve import plan_scenario
+
+        t0 = time.perf_counter()
+        try:
+            scenario, guess = shifted_problem(request)
+            limit = self.iterations if self.step == "rti" else self.max_iter
+            scenario = scenario.with_plan(max_iter=limit, time_limit=request.budget)
+            plan = plan_scenario(scenario, guess=guess, quiet=True)
+        except (ValueError, RuntimeError) as exc:
+            return ReplanResult(None, time.perf_counter() - t0, 0, f"error: {exc}")
+        seconds = time.perf_counter() - t0
+        iters = int(plan.solver.iterations)
+        if plan.status.ok:
+            return ReplanResult(plan, seconds, iters)
+        if self.step == "rti" and plan.status.name == "ITERATION_LIMIT":
+            if plan.solver.constraint_violation <= self.accept_violation:
+                return ReplanResult(plan, seconds, iters, "accepted iterate")
+            return ReplanResult(
+                None, seconds, iters,
+                f"iterate violation {plan.solver.constraint_violation:.2g} too large",
+            )
+        return ReplanResult(None, seconds, iters, plan.status.describe())
+
+
+def make_replanner(settings: ReplanSettings) -> Replanner:
+    """The replanner for ``settings`` (today always :class:`WarmReplanner`)."""
+    return WarmReplanner.from_settings(settings)
+
+
+def extend_plan(new: Plan, old: Plan, offset: int) -> Plan:
+    """``new`` (whose knot 0 is ``old``'s knot ``offset``) followed by the rest of ``old``
+    after ``new``'s end, so that the plan in force always reaches the original final time
+    (a receding replan ends earlier). The multipliers of the appended part are zero."""
+    n_new = len(new.times)
+    end = offset + n_new - 1  # old's knot of new's last knot
+    if end >= len(old.times) - 1:
+        return new
+    h = new.sample_time
+    states = np.concatenate([new.states, old.states[end + 1 :]])
+    commands = np.concatenate([new.commands, old.commands[end:]])
+    forces = np.concatenate([new.forces, old.forces[end:]])
+    n = len(states)
+    duals = None
+    if new.duals and new.duals.get("method") == "fast":
+        nd = shift_duals(new, 0, n)
+        duals = nd
+    return replace(
+        new,
+        times=np.arange(n) * h,
+        states=states,
+        commands=commands,
+        forces=forces,
+        duals=duals,
+    )
+
+
+class ReplanSchedule:
+    """The tracker's side of replanning: when to ask, when a new plan takes over.
+
+    Parameters
+    ----------
+    settings
+        Period, horizon, latency.
+    replanner
+        What to ask.
+    scenario
+        The scenario the run executes.
+    plan
+        The plan that started.
+    n_total
+        Samples of the run (the plan's knots plus the settling time).
+
+    Attributes
+    ----------
+    events
+        One dict per replan: ``time`` (started), ``seconds`` (measured compute time),
+        ``latency`` (what the takeover used), ``iterations``, ``horizon``, ``outcome``
+        (``"applied"``, ``"late"``, ``"failed"``), ``status``, ``takeover`` (time or None).
+    in_force
+        ``[{"plan": i, "from": t, "until": t}]``: plan 0 is the one that started, plan ``i``
+        the ``i``-th replan applied.
+    """
+
+    def __init__(
+        self,
+        settings: ReplanSettings,
+        replanner: Replanner,
+        scenario: Scenario,
+        plan: Plan,
+        n_total: int,
+    ) -> None:
+        self.settings = settings
+        self.replanner = replanner
+        self.scenario = scenario
+        self.h = plan.sample_time
+        self.every = max(1, knot_of(settings.period, self.h))
+        self.n_total = n_total
+        self.n_plan = len(plan.times)
+        self.plan = plan
+        self.plan_start = 0
+        self.pending: tuple[int, int, Plan, int] | None = None
+        self.events: list[dict[str, Any]] = []
+        self.in_force: list[dict[str, Any]] = [{"plan": 0, "from": 0.0, "until": None}]
+        self.applied = 0
+
+    def horizon_at(self, k: int) -> int | None:
+        """Samples to plan over from step ``k``, or ``None`` for no replan now."""
+        rec = self.settings.horizon
+        if rec is None:
+            left = self.n_plan - 1 - k
+            if left * self.h < max(self.settings.min_horizon, self.h) - 1e-9:
+                return None
+            return left
+        return max(1, knot_of(rec, self.h))
+
+    def due(self, k: int) -> bool:
+        """True when a replan should start at step ``k``."""
+        return k > 0 and k % self.every == 0 and self.pending is None
+
+    def start(self, k: int, estimate: np.ndarray) -> ReplanResult | None:
+        """Ask for a replan from ``estimate`` at step ``k`` (if one is due) and schedule its
+        takeover; returns the result, or ``None`` when no replan was due."""
+        if not self.due(k):
+            return None
+        n = self.horizon_at(k)
+        if n is None:
+            return None
+        fixed = self.settings.fixed_latency
+        request = ReplanRequest(
+            scenario=self.scenario,
+            estimate=np.asarray(estimate, dtype=float),
+            time=k * self.h,
+            plan=self.plan,
+            plan_start=self.plan_start * self.h,
+            horizon=n * self.h,
+            budget=None if fixed is not None else self.settings.period,
+        )
+        result = self.replanner.replan(request)
+        latency = result.seconds if fixed is None else fixed
+        steps = max(1, math.ceil(latency / self.h - 1e-9))
+        event: dict[str, Any] = {
+            "time": k * self.h,
+            "seconds": float(result.seconds),
+            "latency": float(latency),
+            "iterations": int(result.iterations),
+            "horizon": n * self.h,
+            "status": result.status,
+            "takeover": None,
+        }
+        if result.plan is None:
+            event["outcome"] = "failed"
+        elif latency > self.settings.period + 1e-12:
+            event["outcome"] = "late"
+        else:
+            event["outcome"] = "applied"
+            self.pending = (k + steps, k, result.plan, len(self.events))
+        self.events.append(event)
+        return result
+
+    def takeover(self, k: int, states: np.ndarray, forces: np.ndarray,
+                 commands: np.ndarray) -> bool:
+        """At step ``k``, put a pending plan into force: overwrite the reference arrays of the
+        run (``states (n_total, M, 2D)``, ``forces``, ``commands (n_total - 1, ...)``) from
+        ``k`` on. Returns True when a plan took over."""
+        if self.pending is None or self.pending[0] != k:
+            return False
+        _, k0, new, index = self.pending
+        self.pending = None
+        n_new = len(new.times)
+        stop = min(k0 + n_new, self.n_total)
+        states[k:stop] = new.states[k - k0 : stop - k0]
+        fs = min(k0 + n_new - 1, self.n_total - 1)
+        forces[k:fs] = new.forces[k - k0 : fs - k0]
+        commands[k:fs] = new.commands[k - k0 : fs - k0]
+        if k0 + n_new - 1 >= self.n_plan - 1:  # reaches the end: hold its final state
+            rest = states[stop:]
+            rest[...] = new.states[-1]
+            rest[..., 1::2] = 0.0
+            forces[fs:] = 0.0
+            commands[fs:] = 0.0
+        self.plan = extend_plan(new, self.plan, k0 - self.plan_start)
+        self.plan_start = k0
+        self.applied += 1
+        self.events[index]["takeover"] = k * self.h
+        self.in_force[-1]["until"] = k * self.h
+        self.in_force.append({"plan": self.applied, "from": k * self.h, "until": None})
+        return True
+
+    def finish(self, t_end: float) -> None:
+        """Close the record at the run's end."""
+        self.in_force[-1]["until"] = t_end
+        if self.pending is not None:  # computed but the run ended first
+            self.events[self.pending[3]]["outcome"] = "unused"
+            self.pending = None
+
+
+def latency_summary(events: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """Median, p95 and max of the measured compute times, and the counts by outcome."""
+    s = np.array([float(e["seconds"]) for e in events])
+    out: dict[str, Any] = {"replans": len(events)}
+    for name in ("applied", "late", "failed", "unused"):
+        out[name] = sum(1 for e in events if e.get("outcome") == name)
+    if s.size:
+        out.update(
+            latency_median=float(np.median(s)),
+            latency_p95=float(np.percentile(s, 95)),
+            latency_max=float(s.max()),
+        )
+    return out
