@@ -73,7 +73,9 @@ def test_track_writes_a_run_and_a_summary(plans, tmp_path, capsys) -> None:
     with Image.open(gif) as im:
         frames = im.n_frames
         assert max(im.size) <= 400
-    assert abs(frames - (1.0 * 25 + 1)) <= 2  # 1 s at ~25 frames per second
+    # the 1 s plan and the default 0.5 s of settling at ~25 frames per second
+    assert run.times[-1] == pytest.approx(1.5)
+    assert abs(frames - (1.5 * 25 + 1)) <= 2
 
 
 def test_track_exits_1_on_contact_and_2_on_bad_input(plans, tmp_path) -> None:

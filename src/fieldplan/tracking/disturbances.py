@@ -178,6 +178,13 @@ class DisturbanceState:
         self._frozen: dict[int, np.ndarray] = {}
         self._fired: set[int] = set()
 
+    def before_step(self, state: np.ndarray, t_now: float) -> None:
+        """Remember where a stick that is active at ``t_now`` holds its object."""
+        eps = 1e-9
+        for i, d in enumerate(self.items):
+            if d.kind == "stick" and i not in self._frozen and d.t0 - eps <= t_now < d.t1 - eps:
+                self._frozen[i] = state[d.object, 0::2].copy()
+
     def after_step(self, state: np.ndarray, t_now: float) -> None:
         """Kicks due by ``t_now`` (each once) and sticks active at ``t_now``, in place on
         the interleaved state ``(M, 2D)``."""

@@ -351,6 +351,8 @@ class SimulatedPlatform:
 
     def _fine_step(self, v: np.ndarray, dt: float) -> None:
         s = self.state
+        if self.disturbances.items:
+            self.disturbances.before_step(s, self.time)
         p0, vel = s[:, 0::2], s[:, 1::2]
         # RK4 on (p, vel) with the command held
         k1p, k1v = self._derivative(p0, vel, v)
