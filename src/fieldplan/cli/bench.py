@@ -9,14 +9,18 @@ from typing import Any
 
 from ..errors import InputError
 
-SUITES = {"planning": "bench_planning.py", "allocation": "bench_allocation.py"}
+SUITES = {
+    "planning": "bench_planning.py",
+    "allocation": "bench_allocation.py",
+    "replan": "bench_replan.py",
+}
 
 
 def register(sub: Any) -> None:
     """Add ``bench`` to the subcommands."""
     b = sub.add_parser(
         "bench",
-        help="run a benchmark suite (planning or allocation); see benchmarks/README.md",
+        help="run a benchmark suite (planning, allocation or replan); see benchmarks/README.md",
         description="Run a benchmark suite from the source tree's benchmarks/ folder. "
         "Arguments after the suite name go to the suite (try: fieldplan bench planning --help).",
     )

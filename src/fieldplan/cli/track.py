@@ -27,6 +27,7 @@ from ..tracking.replan import STEPS, ReplanSettings
 from ..tracking.settings import (
     CLI_DELAY,
     CLI_MISMATCH,
+    CLI_MISMATCH_DRAG,
     CLI_MISMATCH_GENERIC,
     CLI_NOISE,
     MISMATCH_HELP,
@@ -55,6 +56,8 @@ default plant (the model mismatch is on unless --no-mismatch or --ideal):
       peak force by ~9 %), c_spread=5 % per-ball spread drawn per run, viscous damping
       0.01 N s/m (a decay time m_e/d of about 0.6 s for a 10 mm ball), rolling resistance
       C_rr=0.002. A harsher plant: --mismatch c=0.1,b=0.05,damping=0.031
+  every object a drag body (particles in a fluid): --mismatch {CLI_MISMATCH_DRAG.describe()}
+      (drag=10 % error of the drag coefficient instead of extra damping; they do not roll)
   fields other than the monopole: --mismatch {CLI_MISMATCH_GENERIC.describe()}
       (c, b, c_spread are the monopole's and refused there; damping and rolling act on
       bodies with mass only)
@@ -230,11 +233,17 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run_track)
 
 
-def settings_from_args(args: argparse.Namespace, field_model: str = "monopole") -> TrackSettings:
+def settings_from_args(
+    args: argparse.Namespace, field_model: str = "monopole", drag_bodies: bool = False
+) -> TrackSettings:
     """The :class:`TrackSettings` the options describe (``InputError`` for bad values).
 
-    ``field_model`` (the plan's ``[field] model``) picks the default mismatch."""
+    ``field_model`` (the plan's ``[field] model``) picks the default mismatch;
+    ``drag_bodies`` (every object a ``drag`` body) picks :data:`CLI_MISMATCH_DRAG` for the
+    monopole."""
     default = CLI_MISMATCH if field_model == "monopole" else CLI_MISMATCH_GENERIC
+    if drag_bodies and field_model == "monopole":
+        default = CLI_MISMATCH_DRAG
     mismatch = Mismatch() if (args.no_mismatch or args.ideal) else default
     for spec in args.mismatch:
         try:
@@ -370,9 +379,15 @@ def run_track(args: argparse.Namespace) -> int:
         field_model = str(plan.scenario["field"]["model"])
     except (KeyError, TypeError):
         field_model = "monopole"
+    try:
+        drag_bodies = all(o.get("body") == "drag" for o in plan.scenario["objects"])
+    except (KeyError, TypeError, AttributeError):
+        drag_bodies = False
+    if drag_bodies:
+        settings = settings_from_args(args, field_model, drag_bodies)
     settings = _scaled_noise(settings, args, plan.scenario)
     if field_model != "monopole":
-        settings = settings_from_args(args, field_model)
+        settings = settings_from_args(args, field_model, drag_bodies)
         settings = _scaled_noise(settings, args, plan.scenario)
         if settings.plant.mismatch.monopole_only:
             raise InputError(

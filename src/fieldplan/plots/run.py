@@ -96,7 +96,14 @@ def plot_run_paths(run: Any, ax: Axes | None = None) -> Axes:
         ax.plot(ref[:, j, 0], ref[:, j, 1], "--", color=colors[j], lw=1.2, zorder=2)
         ax.plot(exe[:, j, 0], exe[:, j, 1], "-", color=colors[j], lw=1.8, zorder=3)
         ax.plot(*ref[0, j, :2], "o", ms=3, mfc="white", mec=colors[j], zorder=5)
+    tracked = getattr(run, "tracked", None)
+    if tracked is not None:
+        tr = np.asarray(tracked)[..., 0::2]
+        for j in range(run.n_objects):
+            ax.plot(tr[:, j, 0], tr[:, j, 1], ":", color=colors[j], lw=1.2, zorder=2.5)
+        ax.plot([], [], "k:", lw=1.2, label="in force (replanned)")
     draw_objects(ax, exe[-1], run.radii, colors, alpha=0.85)
+    _draw_disturbances_on_paths(ax, run, exe)
     ax.plot([], [], "k--", lw=1.2, label="planned")
     ax.plot([], [], "k-", lw=1.8, label="executed")
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
@@ -104,6 +111,69 @@ def plot_run_paths(run: Any, ax: Axes | None = None) -> Axes:
         f"planned vs executed{_projection(run)}, mean NRMSE {100 * float(np.mean(run.nrmse)):.2f} %"
     )
     return ax
+
+
+def _sample(run: Any, t: float) -> int:
+    times = np.asarray(run.times)
+    return min(max(int(np.searchsorted(times, t - 1e-9)), 0), len(times) - 1)
+
+
+def _draw_disturbances_on_paths(ax: Axes, run: Any, exe: np.ndarray) -> None:
+    """Kicks as arrows (their dv) where they hit, sticks as crosses, drifts as arrows (their
+    force) at the start."""
+    dists = list(getattr(run, "disturbances", ()) or ())
+    if not dists:
+        return
+    lo, hi = _workspace(run)
+    span = max(hi[0] - lo[0], hi[1] - lo[1])
+    for d in dists:
+        j = int(d.get("object", -1))
+        if not 0 <= j < run.n_objects:
+            continue
+        kind = d.get("kind")
+        if kind == "kick":
+            k = _sample(run, float(d["t"]))
+            vec = np.asarray(d["dv"], dtype=float)[:2]
+            where = exe[k, j, :2]
+        elif kind == "drift":
+            vec = np.asarray(d["force"], dtype=float)[:2]
+            where = exe[0, j, :2]
+        else:
+            k0, k1 = _sample(run, float(d["t0"])), _sample(run, float(d["t1"]))
+            ax.plot(*exe[k0, j, :2], "x", color="crimson", ms=9, mew=2, zorder=7)
+            ax.annotate(
+                f"stick {float(d['t0']):g}-{float(d['t1']):g} s", tuple(exe[k1, j, :2]), fontsize=7,
+                color="crimson", xytext=(4, -10), textcoords="offset points", zorder=7,
+            )
+            continue
+        norm = float(np.linalg.norm(vec))
+        if norm == 0:
+            continue
+        arrow = 0.08 * span * vec / norm
+        ax.annotate(
+            "", xy=tuple(where + arrow), xytext=tuple(where), zorder=7,
+            arrowprops={"arrowstyle": "-|>", "color": "crimson", "lw": 1.8},
+        )
+        label = f"kick {norm:g} m/s" if kind == "kick" else f"drift {1e3 * norm:.3g} mN"
+        ax.annotate(label, tuple(where + arrow), fontsize=7, color="crimson", zorder=7,
+                    xytext=(3, 3), textcoords="offset points")
+
+
+def _draw_events_in_time(ax: Axes, run: Any) -> None:
+    """Kicks (red dashed), sticks (red band), takeovers of replanned plans (grey), the
+    plan's end (black dotted)."""
+    for d in list(getattr(run, "disturbances", ()) or ()):
+        if d.get("kind") == "kick":
+            ax.axvline(float(d["t"]), color="crimson", ls="--", lw=1.0, zorder=2)
+        elif d.get("kind") == "stick":
+            ax.axvspan(float(d["t0"]), float(d["t1"]), color="crimson", alpha=0.12, lw=0)
+    takeovers = [e["takeover"] for e in getattr(run, "replans", ()) if e.get("takeover")]
+    for i, t in enumerate(takeovers):
+        ax.axvline(float(t), color="0.55", lw=0.6, zorder=1,
+                   label="replanned plan takes over" if i == 0 else None)
+    end = getattr(run, "plan_end", None)
+    if end is not None and end < float(np.asarray(run.times)[-1]) - 1e-9:
+        ax.axvline(float(end), color="k", ls=":", lw=1.0, label="plan's end")
 
 
 def plot_run_errors(run: Any, ax: Axes | None = None) -> Axes:
@@ -137,6 +207,7 @@ def plot_run_errors(run: Any, ax: Axes | None = None) -> Axes:
             zorder=3,
             label=f"ball {j}" if run.n_objects <= 8 else None,
         )
+    _draw_events_in_time(ax, run)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("position error [mm]")
     ax.set_xlim(t[0], t[-1])

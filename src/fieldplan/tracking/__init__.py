@@ -43,6 +43,7 @@ from .run import FORMAT, Ensemble, Run, load_run, nrmse, position_errors
 from .settings import (
     CLI_DELAY,
     CLI_MISMATCH,
+    CLI_MISMATCH_DRAG,
     CLI_MISMATCH_GENERIC,
     CLI_NOISE,
     IDEAL,
@@ -58,6 +59,7 @@ __all__ = [
     "ALLOCATORS",
     "CLI_DELAY",
     "CLI_MISMATCH",
+    "CLI_MISMATCH_DRAG",
     "CLI_MISMATCH_GENERIC",
     "CLI_NOISE",
     "FORMAT",

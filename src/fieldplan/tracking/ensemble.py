@@ -54,26 +54,41 @@ def track_many(
     -------
     outcomes, ensemble
         Every :class:`Outcome` in seed order, and the summary of the finished runs
-        (``None`` when none finished).
+        (``None`` when none finished). After Ctrl-C, only the runs that finished (a run
+        stopped in this process comes back cut short, ``Run.interrupted``).
     """
     seeds = [int(s) for s in seeds]
     cpus = os.cpu_count() or 1
     n_workers = max(1, min(len(seeds), cpus, workers or cpus))
     outcomes: dict[int, Outcome] = {}
-    if n_workers == 1:
-        for i, s in enumerate(seeds):
-            outcomes[i] = _one(plan, settings, s)
-            if progress:
-                progress(i + 1, len(seeds), outcomes[i])
-    else:
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
-            futures = {pool.submit(_one, plan, settings, s): i for i, s in enumerate(seeds)}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                i = futures[fut]
-                outcomes[i] = fut.result()
+    try:
+        if n_workers == 1:
+            for i, s in enumerate(seeds):
+                outcomes[i] = _one(plan, settings, s)
                 if progress:
-                    progress(done, len(seeds), outcomes[i])
-    ordered = [outcomes[i] for i in range(len(seeds))]
+                    progress(i + 1, len(seeds), outcomes[i])
+                if outcomes[i].run is not None and outcomes[i].run.interrupted:  # type: ignore[union-attr]
+                    break
+        else:
+            pool = ProcessPoolExecutor(max_workers=n_workers)
+            futures = {pool.submit(_one, plan, settings, s): i for i, s in enumerate(seeds)}
+            try:
+                for done, fut in enumerate(as_completed(futures), start=1):
+                    i = futures[fut]
+                    outcomes[i] = fut.result()
+                    if progress:
+                        progress(done, len(seeds), outcomes[i])
+            except KeyboardInterrupt:
+                # the workers had Ctrl-C too: their runs come back cut short
+                pool.shutdown(wait=True, cancel_futures=True)
+                for fut, i in futures.items():
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        outcomes.setdefault(i, fut.result())
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:  # keep what finished; the caller sees fewer outcomes
+        pass
+    ordered = [outcomes[i] for i in range(len(seeds)) if i in outcomes]
     finished = [o.run for o in ordered if o.run is not None]
     failed = len(ordered) - len(finished)
     return ordered, (Ensemble.of(finished, failed=failed) if finished else None)

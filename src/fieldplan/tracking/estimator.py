@@ -80,6 +80,13 @@ class VelocityFilter:
         self._last = p.copy()
         return self._velocity.copy()
 
+    def shift(self, positions: np.ndarray, velocities: np.ndarray) -> None:
+        """Move the filter's memory (last position, velocity estimate) by ``(M, D)`` each: as
+        if the signal fed so far had been that much different lately. A replanned reference
+        takes over this way without a jump in its filtered velocity."""
+        self._last = self._last + np.asarray(positions, dtype=float)
+        self._velocity = self._velocity + np.asarray(velocities, dtype=float)
+
     def estimate(self, positions: np.ndarray) -> np.ndarray:
         """Eq. (28): feed the positions and return the interleaved state estimate ``(M, 2D)``."""
         v = self.update(positions)

@@ -261,7 +261,7 @@ class SimulatedPlatform:
         self._any_overdamped = bool(self._overdamped.any())
         gamma = np.array([float(getattr(b, "drag", 0.0)) for b in model.bodies])
         # the drag a body's velocity meets: its own (drag bodies) plus the damping mismatch
-        self._drag = np.where(self._overdamped, 0.0, gamma + mm.damping)
+        self._drag = np.where(self._overdamped, 0.0, gamma * (1.0 + mm.drag) + mm.damping)
         self._gamma = np.where(self._overdamped, gamma, 1.0)
         self._mass_div = np.where(self._overdamped, 1.0, self.effective_mass)
         self.lower, self.upper = scenario.center_bounds()

@@ -498,14 +498,16 @@ class ReplanSchedule:
         return result
 
     def takeover(self, k: int, states: np.ndarray, forces: np.ndarray,
-                 commands: np.ndarray) -> bool:
+                 commands: np.ndarray) -> np.ndarray | None:
         """At step ``k``, put a pending plan into force: overwrite the reference arrays of the
         run (``states (n_total, M, 2D)``, ``forces``, ``commands (n_total - 1, ...)``) from
-        ``k`` on. Returns True when a plan took over."""
+        ``k`` on. Returns ``None``, or when a plan took over, ``(M, 2D)`` the new plan's state
+        at ``k - 1`` minus the old reference's there (to move filters of the reference by)."""
         if self.pending is None or self.pending[0] != k:
-            return False
+            return None
         _, k0, new, index = self.pending
         self.pending = None
+        delta = np.asarray(new.states[k - 1 - k0] - states[k - 1], dtype=float)
         n_new = len(new.times)
         stop = min(k0 + n_new, self.n_total)
         states[k:stop] = new.states[k - k0 : stop - k0]
@@ -524,7 +526,7 @@ class ReplanSchedule:
         self.events[index]["takeover"] = k * self.h
         self.in_force[-1]["until"] = k * self.h
         self.in_force.append({"plan": self.applied, "from": k * self.h, "until": None})
-        return True
+        return delta
 
     def finish(self, t_end: float) -> None:
         """Close the record at the run's end."""

@@ -53,6 +53,7 @@ MISMATCH_HELP = {
     "rolling": "rolling resistance coefficient C_rr (force C_rr m g against the motion)",
     "gain": "relative error of the plant's force, any field (0.1 = every force 10 % stronger)",
     "gain_spread": "per-object relative standard deviation of the force, drawn per run",
+    "drag": "relative error of a drag body's drag coefficient (0.1 = plant drag 10 % higher)",
 }
 
 
@@ -78,6 +79,9 @@ class Mismatch:
         times the model's (for the monopole it multiplies ``c``).
     gain_spread
         Standard deviation of a further per-object relative force error, drawn per run.
+    drag
+        Relative error of the drag coefficient of ``drag`` bodies: plant drag
+        ``(1 + drag) gamma`` (then ``damping`` adds to it).
 
     ``c``, ``b`` and ``c_spread`` are the monopole's constants and are refused for any
     other field. ``damping`` and ``rolling`` act on bodies with mass (point and drag
@@ -94,6 +98,7 @@ class Mismatch:
     rolling: float = 0.0
     gain: float = 0.0
     gain_spread: float = 0.0
+    drag: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -101,8 +106,8 @@ class Mismatch:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"mismatch {f.name} must be a finite number, got {v!r}")
             object.__setattr__(self, f.name, float(v))
-        if self.c <= -1 or self.b <= -1 or self.gain <= -1:
-            raise ValueError("mismatch c, b and gain must be above -1 (a relative error)")
+        if self.c <= -1 or self.b <= -1 or self.gain <= -1 or self.drag <= -1:
+            raise ValueError("mismatch c, b, gain and drag must be above -1 (a relative error)")
         for name in ("c_spread", "damping", "rolling", "gain_spread"):
             if getattr(self, name) < 0:
                 raise ValueError(f"mismatch {name} must not be negative")
@@ -139,7 +144,7 @@ class Mismatch:
         return ",".join(
             f"{k}={v:g}"
             for k, v in asdict(self).items()
-            if not (k in ("gain", "gain_spread") and v == 0)
+            if not (k in ("gain", "gain_spread", "drag") and v == 0)
         )
 
     @property
@@ -391,6 +396,11 @@ CLI_MISMATCH = Mismatch(c=0.05, b=0.02, c_spread=0.05, damping=0.01, rolling=0.0
 #: The same for a field other than the monopole: the monopole's net ~5 % weaker peak force
 #: and 5 % per-object spread, as a relative force-gain error.
 CLI_MISMATCH_GENERIC = Mismatch(gain=-0.05, gain_spread=0.05, damping=0.01, rolling=0.002)
+#: The same for plans whose objects are all ``drag`` bodies (particles in a fluid): their drag
+#: already is the viscous force the model knows, so the mismatch is a 10 % error of the drag
+#: coefficient instead of an extra 0.01 N s/m (which doubles the drag of the 0.01 N s/m
+#: particles of ``examples/levitation3d.toml``), and no rolling resistance (they do not roll).
+CLI_MISMATCH_DRAG = replace(CLI_MISMATCH, damping=0.0, rolling=0.0, drag=0.1)
 CLI_NOISE = 0.0002
 CLI_DELAY = 1
 

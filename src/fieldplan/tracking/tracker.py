@@ -196,7 +196,9 @@ class Tracker:
                 if simulated:
                     actual[k] = platform.state  # type: ignore[attr-defined]
                 if schedule is not None:
-                    schedule.takeover(k, ref, forces_ref, commands_ref)
+                    delta = schedule.takeover(k, ref, forces_ref, commands_ref)
+                    if delta is not None:  # no jump in the filtered reference
+                        ref_est.shift(delta[:, 0::2], delta[:, 1::2])
                 x_hat = est.estimate(p)
                 x_ref_f = ref_est.estimate(ref[k, :, 0::2])
                 if ctrl.mode == "open_loop":

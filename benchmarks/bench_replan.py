@@ -1,0 +1,172 @@
+"""Benchmark of replanning while tracking: the same seeds with replanning, without, and
+feedforward only, under a disturbance (issue 11).
+
+    python benchmarks/bench_replan.py PLAN.json [--seeds 16] [--period 0.1]
+        [--latency measured|fixed:S] [--step full|rti] [--disturb SPEC ...]
+        [--configs replan,feedback,feedforward] [--replan-seeds K] [--workers W] [--out DIR]
+
+Default disturbance: ball 0 kicked by 0.1 m/s sideways at t = 0.8 s (-x, towards ball 5, which
+it passes 12 mm apart at t = 0.9 s on the RRT plan of `examples/rearrange8.toml`; it moves
+in +y then), the issue's case.
+Every run uses the command line's default plant (``CLI_MISMATCH``, 0.2 mm camera noise, one
+sample of delay) and 0.5 s of settling past the plan's end. Per configuration it reports the
+mean NRMSE (against the plan that started), the contacts over all runs, the worst goal error
+at the plan's end and 0.5 s later, the runs whose balls are all within 2 mm of their goals
+0.5 s after the end, and for replanning the latency of the replans (median, p95, max, over
+every replan of every run) and how many were applied, late or failed.
+
+``--replan-seeds K`` runs replanning on the first K seeds only (a replan of eight balls
+takes seconds with the IPOPT backend). Writes ``DIR/replan.md`` (the table) and
+``DIR/replan.json`` (every figure); :func:`main` returns the rows. Kept out of the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fieldplan.plan import load_plan
+from fieldplan.tracking import (
+    CLI_DELAY,
+    CLI_MISMATCH,
+    CLI_NOISE,
+    ControllerSettings,
+    PlantSettings,
+    TrackSettings,
+    track_many,
+)
+from fieldplan.tracking.replan import ReplanSettings, latency_summary
+
+KICK = "kick:object=0,t=0.8,dv=[-0.1,0]"
+
+
+def settings_for(config: str, args: argparse.Namespace) -> TrackSettings:
+    """The settings of one configuration."""
+    plant = PlantSettings(
+        mismatch=CLI_MISMATCH,
+        noise=CLI_NOISE,
+        delay=CLI_DELAY,
+        disturbances=tuple(args.disturb or [KICK]),
+    )
+    ctrl = ControllerSettings(delay_compensation=CLI_DELAY)
+    base = TrackSettings(plant=plant, controller=ctrl, settle=0.5)
+    if config == "replan":
+        return replace(
+            base,
+            replan=ReplanSettings(
+                args.period, horizon=args.horizon, latency=args.latency, step=args.step,
+                iterations=args.iterations,
+            ),
+        )
+    if config == "feedforward":
+        return replace(base, controller=replace(ctrl, mode="feedforward"))
+    if config == "feedback":
+        return base
+    raise SystemExit(f"bench_replan: unknown configuration {config!r}")
+
+
+def summarize(config: str, runs: list[Any], seconds: float) -> dict[str, Any]:
+    """One row of the table."""
+    at_end = np.stack([r.goal_errors(r.plan_end) for r in runs])
+    at_last = np.stack([r.goal_errors(r.times[-1]) for r in runs])
+    row: dict[str, Any] = {
+        "config": config,
+        "runs": len(runs),
+        "nrmse_mean_pct": 100 * float(np.mean([np.mean(r.nrmse) for r in runs])),
+        "contacts": int(sum(r.n_contacts for r in runs)),
+        "runs_with_contact": int(sum(r.n_contacts > 0 for r in runs)),
+        "goal_error_end_max_mm": 1e3 * float(at_end.max()),
+        "goal_error_settled_max_mm": 1e3 * float(at_last.max()),
+        "goal_error_settled_median_mm": 1e3 * float(np.median(at_last)),
+        "runs_within_2mm": int(np.sum(np.all(at_last <= 2e-3, axis=1))),
+        "wall_s": seconds,
+    }
+    events = [e for r in runs for e in r.replans]
+    if events:
+        row["replan"] = latency_summary(events)
+    return row
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """The Markdown table."""
+    out = [
+        "| configuration | runs | mean NRMSE | contacts (runs) | worst goal error at end | "
+        "worst goal error +0.5 s | runs all within 2 mm | replans applied / late / failed | "
+        "replan latency median / p95 / max |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        rp = r.get("replan")
+        rep = f"{rp['applied']} / {rp['late']} / {rp['failed']}" if rp else ""
+        lat = (
+            f"{1e3 * rp['latency_median']:.0f} / {1e3 * rp['latency_p95']:.0f} / "
+            f"{1e3 * rp['latency_max']:.0f} ms"
+            if rp and "latency_median" in rp
+            else ""
+        )
+        out.append(
+            f"| {r['config']} | {r['runs']} | {r['nrmse_mean_pct']:.3f} % | {r['contacts']} "
+            f"({r['runs_with_contact']}) | {r['goal_error_end_max_mm']:.2f} mm | "
+            f"{r['goal_error_settled_max_mm']:.2f} mm | {r['runs_within_2mm']}/{r['runs']} | "
+            f"{rep} | {lat} |"
+        )
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
+    p = argparse.ArgumentParser(prog="bench_replan", description=__doc__.split("\n\n")[0])
+    p.add_argument("plan", metavar="PLAN.json")
+    p.add_argument("--seeds", type=int, default=16)
+    p.add_argument("--replan-seeds", type=int, default=None)
+    p.add_argument("--period", type=float, default=0.1)
+    p.add_argument("--horizon", type=float, default=None)
+    p.add_argument("--latency", default="measured")
+    p.add_argument("--step", choices=("full", "rti"), default="full")
+    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--disturb", action="append", default=[])
+    p.add_argument("--configs", default="replan,feedback,feedforward")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", default="benchmarks/results/replan")
+    args = p.parse_args(argv)
+    plan = load_plan(args.plan)
+    rows = []
+    for config in args.configs.split(","):
+        k = args.seeds
+        if config == "replan" and args.replan_seeds is not None:
+            k = min(k, args.replan_seeds)
+        settings = settings_for(config, args)
+        t0 = time.perf_counter()
+
+        def progress(done: int, total: int, o: Any, config: str = config) -> None:
+            r = o.run
+            msg = (
+                f"contacts {r.n_contacts}, worst goal error +0.5 s "
+                f"{1e3 * float(np.max(r.goal_errors(r.times[-1]))):.2f} mm"
+                if r is not None
+                else f"failed: {o.error}"
+            )
+            print(f"{config} {done}/{total} (seed {o.seed}): {msg}", file=sys.stderr, flush=True)
+
+        outcomes, _ = track_many(plan, settings, list(range(k)), workers=args.workers,
+                                 progress=progress)
+        runs = [o.run for o in outcomes if o.run is not None]
+        rows.append(summarize(config, runs, time.perf_counter() - t0))
+    text = table(rows)
+    print(text)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "replan.md").write_text(text + "\n")
+    meta = {"plan": args.plan, "args": vars(args), "rows": rows}
+    (out / "replan.json").write_text(json.dumps(meta, indent=1))
+    return rows
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
