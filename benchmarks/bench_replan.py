@@ -15,6 +15,14 @@ at the plan's end and 0.5 s later, the runs whose balls are all within 2 mm of t
 0.5 s after the end, and for replanning the latency of the replans (median, p95, max, over
 every replan of every run) and how many were applied, late or failed.
 
+``--compare-steps`` instead compares the replan steps on the replans of one run (seed 0,
+replanning with full warm solves at a fixed latency): for every request recorded there, a
+full warm solve without a time limit, the same under a ``--period`` wall-time budget, and the
+real-time step with 1, 3 and 10 IPOPT iterations; it reports per step the median and max
+compute time, how many were usable (solved, or an iterate within ``accept_violation``), the
+median constraint violation and the largest deviation of the positions from the full
+solve's. Writes ``DIR/steps.md``.
+
 ``--replan-seeds K`` runs replanning on the first K seeds only (a replan of eight balls
 takes seconds with the IPOPT backend). Writes ``DIR/replan.md`` (the table) and
 ``DIR/replan.json`` (every figure); :func:`main` returns the rows. Kept out of the tests.
@@ -120,6 +128,82 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+class Recording:
+    """A replanner that records the requests and results of another."""
+
+    name = "recording"
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.requests: list[Any] = []
+        self.results: list[Any] = []
+
+    def replan(self, request: Any) -> Any:
+        self.requests.append(request)
+        result = self.inner.replan(request)
+        self.results.append(result)
+        return result
+
+
+def compare_steps(plan: Any, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Every replan step on the requests of one run (see the module docstring)."""
+    from fieldplan.tracking import track
+    from fieldplan.tracking.replan import WarmReplanner
+
+    args.latency = "fixed:0.05" if args.latency == "measured" else args.latency
+    rec = Recording(WarmReplanner("full"))
+    settings = settings_for("replan", args)
+    track(plan, settings, seed=0, replanner=rec)
+    candidates: list[tuple[str, Any, float | None]] = [
+        ("full, no time limit", WarmReplanner("full"), None),
+        (f"full, {args.period:g} s budget", WarmReplanner("full"), args.period),
+        ("rti, 1 iteration", WarmReplanner("rti", iterations=1), None),
+        ("rti, 3 iterations", WarmReplanner("rti", iterations=3), None),
+        ("rti, 10 iterations", WarmReplanner("rti", iterations=10), None),
+    ]
+    rows = []
+    for label, rp, budget in candidates:
+        secs, usable, viol, dev, iters = [], 0, [], [], []
+        for req, ref in zip(rec.requests, rec.results, strict=True):
+            r = rp.replan(replace(req, budget=budget))
+            secs.append(r.seconds)
+            iters.append(r.iterations)
+            viol.append(r.violation)
+            if r.plan is not None:
+                usable += 1
+                if ref.plan is not None:
+                    d = np.abs(r.plan.states[..., 0::2] - ref.plan.states[..., 0::2]).max()
+                    dev.append(float(d))
+            print(f"{label}: t = {req.time:.2f} s, {r.seconds:.2f} s, {r.iterations} it, "
+                  f"{r.status}", file=sys.stderr, flush=True)
+        rows.append({
+            "step": label,
+            "replans": len(secs),
+            "seconds_median": float(np.median(secs)),
+            "seconds_max": float(np.max(secs)),
+            "iterations_median": float(np.median(iters)),
+            "usable": usable,
+            "violation_median": float(np.nanmedian(viol)) if viol else float("nan"),
+            "deviation_max_mm": 1e3 * max(dev) if dev else float("nan"),
+        })
+    return rows
+
+
+def steps_table(rows: list[dict[str, Any]]) -> str:
+    out = [
+        "| step | replans | compute median / max | iterations (median) | usable | "
+        "violation (median) | largest deviation from the full solve |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['step']} | {r['replans']} | {r['seconds_median']:.2f} / "
+            f"{r['seconds_max']:.2f} s | {r['iterations_median']:.0f} | {r['usable']} | "
+            f"{r['violation_median']:.2g} | {r['deviation_max_mm']:.2f} mm |"
+        )
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p = argparse.ArgumentParser(prog="bench_replan", description=__doc__.split("\n\n")[0])
     p.add_argument("plan", metavar="PLAN.json")
@@ -134,8 +218,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--configs", default="replan,feedback,feedforward")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", default="benchmarks/results/replan")
+    p.add_argument("--compare-steps", action="store_true")
     args = p.parse_args(argv)
     plan = load_plan(args.plan)
+    if args.compare_steps:
+        rows = compare_steps(plan, args)
+        text = steps_table(rows)
+        print(text)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "steps.md").write_text(text + "\n")
+        (out / "steps.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))
+        return rows
     rows = []
     for config in args.configs.split(","):
         k = args.seeds

@@ -255,3 +255,91 @@ def test_run_file_keeps_replans_disturbances_and_goal_errors(synthetic, tmp_path
     assert m["run_end"] == pytest.approx(synthetic.horizon + 0.1)
     assert len(m["goal_error_at_run_end"]) == synthetic.n_objects
     assert m["replan"]["applied"] >= 1
+
+
+class _StopsAfter(SimulatedPlatform):
+    """A simulated platform on which Ctrl-C is pressed during the ``n``-th sample."""
+
+    stop_after = 12
+
+    def apply(self, commands: np.ndarray) -> None:
+        self.stop_after -= 1
+        if self.stop_after < 0:
+            raise KeyboardInterrupt
+        super().apply(commands)
+
+
+def test_ctrl_c_writes_the_run_so_far_marked_interrupted(synthetic, tmp_path, monkeypatch) -> None:
+    import fieldplan.tracking.tracker as tracker_module
+
+    monkeypatch.setattr(tracker_module, "SimulatedPlatform", _StopsAfter)
+    path = tmp_path / "p.json"
+    synthetic.save(path)
+    out = tmp_path / "r.json"
+    code = main(["track", str(path), "-o", str(out), "--ideal"])
+    assert code == 1
+    run = load_run(out)
+    assert run.interrupted
+    assert len(run.times) == 13 and run.commands.shape[0] == 12
+    assert np.all(np.isfinite(run.actual))
+
+
+def test_lengths_are_printed_in_a_unit_for_the_workspace() -> None:
+    from fieldplan.cli.track import length_unit
+
+    assert length_unit(0.2) == ("mm", 1e3)
+    assert length_unit(4e-4) == ("um", 1e6)
+    assert length_unit(20.0) == ("m", 1.0)
+
+
+def test_drag_mismatch_scales_the_drag_of_drag_bodies() -> None:
+    from fieldplan.scenario import load_scenario
+    from fieldplan.tracking import Mismatch
+
+    sc = load_scenario("examples/levitation3d.toml")
+    x0 = np.zeros((3, 6))
+    x0[:, 0::2] = sc.starts()
+    x0[:, 1] = 0.01  # moving along x
+    ends = []
+    for mm in (Mismatch(), Mismatch(drag=0.5)):
+        p = SimulatedPlatform(sc, 0.02, PlantSettings(mismatch=mm), initial_state=x0)
+        p.apply(np.zeros(18))
+        ends.append(p.state[0, 1])
+    # free decay of the velocity with time constant m / gamma (0.2 s) and m / (1.5 gamma)
+    assert ends[0] == pytest.approx(0.01 * np.exp(-0.02 / 0.2), rel=1e-6)
+    assert ends[1] == pytest.approx(0.01 * np.exp(-0.02 * 1.5 / 0.2), rel=1e-6)
+
+
+def test_track_replan_compare_on_the_command_line(ball_plan, tmp_path, capsys) -> None:
+    path = tmp_path / "ball.json"
+    ball_plan.save(path)
+    out = tmp_path / "run.json"
+    code = main([
+        "track", str(path), "-o", str(out), "--replan", "0.25", "--replan-latency",
+        "fixed:0.03", "--disturb", "kick:object=0,t=0.3,dv=[0,0.05]", "--compare",
+    ])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "replans" in text and "with replanning" in text and "without" in text
+    run = load_run(out)
+    assert run.replans and run.settings["replan"]["period"] == 0.25
+    assert run.disturbances[0]["t"] == 0.3
+    assert main(["track", str(path), "-o", str(out), "--replan-horizon", "0.5"]) == 2
+    assert main(["track", str(path), "-o", str(out), "--replan", "0.2",
+                 "--replan-latency", "soon"]) == 2
+
+
+def test_drag_bodies_get_the_drag_mismatch_by_default() -> None:
+    import argparse
+
+    from fieldplan.cli.track import register, settings_from_args
+    from fieldplan.tracking import CLI_MISMATCH, CLI_MISMATCH_DRAG
+
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers())
+    args = p.parse_args(["track", "p.json", "-o", "r.json"])
+    assert settings_from_args(args, "monopole", drag_bodies=True).plant.mismatch == (
+        CLI_MISMATCH_DRAG
+    )
+    assert settings_from_args(args, "monopole").plant.mismatch == CLI_MISMATCH
+    assert CLI_MISMATCH_DRAG.damping == 0 and CLI_MISMATCH_DRAG.drag > 0

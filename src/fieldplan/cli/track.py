@@ -165,6 +165,15 @@ def register(subparsers: Any) -> None:
         help="no disturbance observer: the paper's controller (eq. 29) as written",
     )
     g.add_argument(
+        "--observer-rate",
+        type=float,
+        default=None,
+        metavar="R",
+        help="the disturbance observer's design rate of change of the disturbance, per "
+        "second, in units of one actuator's peak force (default 0.5; smaller is slower and "
+        "less noisy, for objects that stay far from the actuators)",
+    )
+    g.add_argument(
         "--allocator",
         choices=("daqp", "bvls"),
         default="daqp",
@@ -292,6 +301,11 @@ def settings_from_args(
                 disturbance_observer=not args.no_observer,
                 # an explicit camera noise; else 0.1 % of the workspace, as the plant's default
                 observer_noise=noise if args.noise and noise > 0 else None,
+                **(
+                    {"observer_rate": args.observer_rate}
+                    if getattr(args, "observer_rate", None) is not None
+                    else {}
+                ),
             ),
             allocation=AllocationSettings(solver=args.allocator),
         )

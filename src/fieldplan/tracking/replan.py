@@ -170,12 +170,15 @@ class ReplanResult:
         Solver iterations.
     status
         ``"solved"``, or a few words on why the plan is refused.
+    violation
+        Constraint violation of the solver's last iterate (NaN when unknown).
     """
 
     plan: Plan | None
     seconds: float
     iterations: int = 0
     status: str = "solved"
+    violation: float = math.nan
 
 
 @runtime_checkable
@@ -350,16 +353,16 @@ class WarmReplanner:
             return ReplanResult(None, time.perf_counter() - t0, 0, f"error: {exc}")
         seconds = time.perf_counter() - t0
         iters = int(plan.solver.iterations)
+        viol = float(plan.solver.constraint_violation)
         if plan.status.ok:
-            return ReplanResult(plan, seconds, iters)
+            return ReplanResult(plan, seconds, iters, violation=viol)
         if self.step == "rti" and plan.status.name == "ITERATION_LIMIT":
-            if plan.solver.constraint_violation <= self.accept_violation:
-                return ReplanResult(plan, seconds, iters, "accepted iterate")
+            if viol <= self.accept_violation:
+                return ReplanResult(plan, seconds, iters, "accepted iterate", viol)
             return ReplanResult(
-                None, seconds, iters,
-                f"iterate violation {plan.solver.constraint_violation:.2g} too large",
+                None, seconds, iters, f"iterate violation {viol:.2g} too large", viol
             )
-        return ReplanResult(None, seconds, iters, plan.status.describe())
+        return ReplanResult(None, seconds, iters, plan.status.describe(), viol)
 
 
 def make_replanner(settings: ReplanSettings) -> Replanner:
