@@ -16,8 +16,8 @@ at the plan's end and 0.5 s later, the runs whose balls are all within 2 mm of t
 every replan of every run) and how many were applied, late or failed.
 
 ``--compare-steps`` instead compares the replan steps on the replans of one run (seed 0,
-replanning with full warm solves at a fixed latency): for every request recorded there, a
-full warm solve without a time limit, the same under a ``--period`` wall-time budget, and the
+replanning with full warm solves at a fixed latency): for every request recorded there, the
+recorded full warm solve (no time limit), the same under a ``--period`` wall-time budget, and the
 real-time step with 1, 3 and 10 IPOPT iterations; it reports per step the median and max
 compute time, how many were usable (solved, or an iterate within ``accept_violation``), the
 median constraint violation and the largest deviation of the positions from the full
@@ -155,7 +155,7 @@ def compare_steps(plan: Any, args: argparse.Namespace) -> list[dict[str, Any]]:
     settings = settings_for("replan", args)
     track(plan, settings, seed=0, replanner=rec)
     candidates: list[tuple[str, Any, float | None]] = [
-        ("full, no time limit", WarmReplanner("full"), None),
+        ("full, no time limit", None, None),  # the recorded solves themselves
         (f"full, {args.period:g} s budget", WarmReplanner("full"), args.period),
         ("rti, 1 iteration", WarmReplanner("rti", iterations=1), None),
         ("rti, 3 iterations", WarmReplanner("rti", iterations=3), None),
@@ -165,7 +165,7 @@ def compare_steps(plan: Any, args: argparse.Namespace) -> list[dict[str, Any]]:
     for label, rp, budget in candidates:
         secs, usable, viol, dev, iters = [], 0, [], [], []
         for req, ref in zip(rec.requests, rec.results, strict=True):
-            r = rp.replan(replace(req, budget=budget))
+            r = ref if rp is None else rp.replan(replace(req, budget=budget))
             secs.append(r.seconds)
             iters.append(r.iterations)
             viol.append(r.violation)

@@ -293,10 +293,12 @@ def test_lengths_are_printed_in_a_unit_for_the_workspace() -> None:
 
 
 def test_drag_mismatch_scales_the_drag_of_drag_bodies() -> None:
+    from pathlib import Path
+
     from fieldplan.scenario import load_scenario
     from fieldplan.tracking import Mismatch
 
-    sc = load_scenario("examples/levitation3d.toml")
+    sc = load_scenario(Path(__file__).parents[1] / "examples" / "levitation3d.toml")
     x0 = np.zeros((3, 6))
     x0[:, 0::2] = sc.starts()
     x0[:, 1] = 0.01  # moving along x
