@@ -1,7 +1,7 @@
 """Benchmark of replanning while tracking: the same seeds with replanning, without, and
 feedforward only, under a disturbance (issue 11).
 
-    python benchmarks/bench_replan.py PLAN.json [--seeds 16] [--period 0.1]
+    python benchmarks/bench_replan.py PLAN.json [--seeds 16] [--first-seed 0] [--period 0.1]
         [--latency measured|fixed:S] [--step full|rti] [--disturb SPEC ...]
         [--configs replan,feedback,feedforward] [--replan-seeds K] [--workers W] [--out DIR]
 
@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p = argparse.ArgumentParser(prog="bench_replan", description=__doc__.split("\n\n")[0])
     p.add_argument("plan", metavar="PLAN.json")
     p.add_argument("--seeds", type=int, default=16)
+    p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--replan-seeds", type=int, default=None)
     p.add_argument("--period", type=float, default=0.1)
     p.add_argument("--horizon", type=float, default=None)
@@ -248,7 +249,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             )
             print(f"{config} {done}/{total} (seed {o.seed}): {msg}", file=sys.stderr, flush=True)
 
-        outcomes, _ = track_many(plan, settings, list(range(k)), workers=args.workers,
+        seeds = list(range(args.first_seed, args.first_seed + k))
+        outcomes, _ = track_many(plan, settings, seeds, workers=args.workers,
                                  progress=progress)
         runs = [o.run for o in outcomes if o.run is not None]
         rows.append(summarize(config, runs, time.perf_counter() - t0))

@@ -182,6 +182,11 @@ def plot_run_errors(run: Any, ax: Axes | None = None) -> Axes:
         ax = Figure(figsize=(7.0, 4.0), layout="constrained").add_subplot()
     t = np.asarray(run.times)
     err = run.errors()
+    tracked = getattr(run, "tracked", None)
+    if tracked is not None:  # replanned: the error against the reference in force
+        err = np.linalg.norm(
+            np.asarray(run.actual)[..., 0::2] - np.asarray(tracked)[..., 0::2], axis=-1
+        )
     colors = object_colors(run.n_objects)
     ens = run.ensemble
     if ens is not None:
@@ -214,7 +219,9 @@ def plot_run_errors(run: Any, ax: Axes | None = None) -> Axes:
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="upper left")
-    ax.set_title("tracking error |p - p*|")
+    ax.set_title(
+        "tracking error |p - p*|" + (" (p*: the reference in force)" if tracked is not None else "")
+    )
     return ax
 
 

@@ -418,7 +418,9 @@ class ReplanSchedule:
     events
         One dict per replan: ``time`` (started), ``seconds`` (measured compute time),
         ``latency`` (what the takeover used), ``iterations``, ``horizon``, ``outcome``
-        (``"applied"``, ``"late"``, ``"failed"``), ``status``, ``takeover`` (time or None).
+        (``"applied"``; ``"late"``: longer than the period, solved or not; ``"failed"``: no
+        plan within the period; ``"unused"``: the run ended first), ``status`` (the
+        replanner's words), ``takeover`` (time or None).
     in_force
         ``[{"plan": i, "from": t, "until": t}]``: plan 0 is the one that started, plan ``i``
         the ``i``-th replan applied.
@@ -490,10 +492,10 @@ class ReplanSchedule:
             "status": result.status,
             "takeover": None,
         }
-        if result.plan is None:
-            event["outcome"] = "failed"
-        elif latency > self.settings.period + 1e-12:
+        if latency > self.settings.period + 1e-12:  # did not finish within the period
             event["outcome"] = "late"
+        elif result.plan is None:
+            event["outcome"] = "failed"
         else:
             event["outcome"] = "applied"
             self.pending = (k + steps, k, result.plan, len(self.events))
