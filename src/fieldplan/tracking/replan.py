@@ -383,10 +383,7 @@ def extend_plan(new: Plan, old: Plan, offset: int) -> Plan:
     commands = np.concatenate([new.commands, old.commands[end:]])
     forces = np.concatenate([new.forces, old.forces[end:]])
     n = len(states)
-    duals = None
-    if new.duals and new.duals.get("method") == "fast":
-        nd = shift_duals(new, 0, n)
-        duals = nd
+    duals = shift_duals(new, 0, n)  # zero past new's end
     return replace(
         new,
         times=np.arange(n) * h,
