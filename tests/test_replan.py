@@ -35,7 +35,9 @@ REPRODUCE_ITERATIONS = 5
 
 @pytest.fixture(scope="module")
 def ball_plan(single_ball) -> Plan:
-    plan = plan_scenario(single_ball.with_plan(init="linear"))
+    # the fast method: its multipliers are the ones the replanner shifts (a FATROP plan,
+    # the "auto" default here, gives the first replan a primal-only start)
+    plan = plan_scenario(single_ball.with_plan(init="linear"), method="fast")
     assert plan.status.ok and plan.duals is not None
     return plan
 

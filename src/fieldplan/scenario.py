@@ -25,7 +25,7 @@ from .reader import Reader as _Reader
 from .reader import kind_of as _kind
 
 #: Defaults of the ``magman`` preset, see ``shared/reference/magman-parameters.md``.
-MAGMAN = {
+MAGMAN: dict[str, dict[str, Any]] = {
     "platform": {
         "grid": [8, 8],
         "pitch": 0.025,
@@ -41,7 +41,7 @@ PRESETS = {"magman": MAGMAN}
 INTEGRATORS = ("rk4", "euler")
 HOLDS = ("force", "command")
 INITS = ("rrt", "linear")
-METHODS = ("fast", "baseline")
+METHODS = ("auto", "fatrop", "fast", "baseline")
 #: Largest number of knots and of actuators along one axis a scenario may ask for.
 MAX_KNOTS = 100_000
 MAX_GRID = 1000
@@ -105,6 +105,8 @@ class FieldSpec:
         Field strength constant, N m^5 per unit command (monopole model).
     b
         Height-like length constant of the monopole model, m.
+    params
+        The ``[field]`` table's parameters of a field model other than the monopole.
     """
 
     model: str
@@ -191,7 +193,9 @@ class PlanSettings:
     seed
         Seed of every random choice (RRT).
     method
-        ``"fast"`` (default) or ``"baseline"`` (eq. 14 as written).
+        ``"auto"`` (default: the fastest method that handles the scenario, see
+        :func:`fieldplan.solvers.choose_backend`), ``"fatrop"``, ``"fast"`` or
+        ``"baseline"`` (eq. 14 as written).
     max_iter
         Iteration limit of the solver.
     time_limit
@@ -210,7 +214,7 @@ class PlanSettings:
     safety_margin: float = 0.002
     init: str = "rrt"
     seed: int = 0
-    method: str = "fast"
+    method: str = "auto"
     max_iter: int = 3000
     time_limit: float | None = None
     tolerance: float = 1e-8
@@ -286,6 +290,16 @@ class Scenario:
         lo = np.asarray(self.platform.workspace_lower)[None, :] + r
         hi = np.asarray(self.platform.workspace_upper)[None, :] - r
         return lo, hi
+
+    def __repr__(self) -> str:
+        from .display import scenario_repr
+
+        return scenario_repr(self)
+
+    def _repr_html_(self) -> str:
+        from .display import scenario_html
+
+        return scenario_html(self)
 
     def with_plan(self, **changes: Any) -> Scenario:
         """Return a copy with some planning settings changed (validated)."""
@@ -552,7 +566,11 @@ def _read_platform(
 
 
 def _read_field(r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any]) -> FieldSpec:
-    model = r.get(doc, "field.model", str, fallback=defaults)
+    # without a model (and without a preset that names one) the field is the paper's
+    # system: the Magman monopole model with Magman's constants
+    model = r.get(doc, "field.model", str, fallback=defaults, default="monopole")
+    if model == "monopole" and "model" not in doc and "model" not in defaults:
+        defaults = MAGMAN["field"]
     if model == "monopole":
         r.known(doc, "field", {"model", "c", "b"})
         c = r.positive("field.c", r.get(doc, "field.c", float, fallback=defaults))
@@ -734,7 +752,7 @@ def _read_plan(r: _Reader, doc: Mapping[str, Any]) -> PlanSettings:
         safety_margin=r.get(doc, "plan.safety_margin", float, default=0.002),
         init=r.get(doc, "plan.init", str, default="rrt"),
         seed=r.get(doc, "plan.seed", int, default=0),
-        method=r.get(doc, "plan.method", str, default="fast"),
+        method=r.get(doc, "plan.method", str, default="auto"),
         max_iter=r.get(doc, "plan.max_iter", int, default=3000),
         time_limit=r.get(doc, "plan.time_limit", float, default=None),
         tolerance=r.get(doc, "plan.tolerance", float, default=1e-8),

@@ -33,19 +33,25 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    from . import bench, plan_cmds, robust, track
+    from . import bench, info, plan_cmds, platform_cmds, robust, track, view
 
     parser = _Parser(
         prog="fieldplan",
         description="Plan and execute collision-free motions of many objects moved at the "
         "same time by one actuator-shaped field (Magman: steel balls on a coil grid).",
     )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"fieldplan {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     plan_cmds.register(sub)
     track.register(sub)
     robust.register(sub)
     bench.register(sub)
+    info.register(sub)
+    view.register(sub)
+    platform_cmds.register(sub)
     return parser
 
 

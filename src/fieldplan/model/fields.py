@@ -10,14 +10,16 @@ from __future__ import annotations
 import importlib
 import sys
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from ..scenario import Scenario
 from .actuators import ActuatorArray
 from .bodies import Body, DragMass, Overdamped, PointMass
+
+if TYPE_CHECKING:  # the model is built from a scenario; it never imports one
+    from ..scenario import Scenario
 
 
 @runtime_checkable
@@ -237,6 +239,7 @@ def build_actuators(scenario: Scenario) -> ActuatorArray:
     p = scenario.platform
     if p.actuators is not None:
         return ActuatorArray.from_positions(p.actuators, bounds=p.command_bounds)
+    assert p.grid is not None  # validated: a grid or an actuator list
     return ActuatorArray.grid(p.grid[0], p.grid[1], p.pitch, origin=p.origin,
                               bounds=p.command_bounds)
 

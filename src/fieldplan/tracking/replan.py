@@ -20,7 +20,8 @@ past its end), with the multipliers of the plan's NLP shifted the same way
 (:func:`shift_duals`; only the fast method's record, ``Plan.duals["method"] == "fast"``, is
 understood, otherwise the start is primal only).
 
-Two implementations, both through :func:`fieldplan.solve.plan_scenario`:
+Two implementations, both through :func:`fieldplan.solve.plan_scenario` with the fast
+method (IPOPT; see :meth:`WarmReplanner.replan` for why not ``"auto"``):
 
 - :class:`WarmReplanner` (``step = "full"``): a warm-started IPOPT solve to the scenario's
   tolerance, limited to the time budget (IPOPT's wall-time limit) when the latency is measured.
@@ -36,13 +37,15 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..initializers import InitialGuess
 from ..plan import Plan
 from ..scenario import Scenario
+
+if TYPE_CHECKING:  # the initializers are the solver's side: imported when a replan runs
+    from ..initializers import InitialGuess
 
 #: Steps a replanner can take per replan.
 STEPS = ("full", "rti")
@@ -257,6 +260,8 @@ def shifted_problem(request: ReplanRequest) -> tuple[Scenario, InitialGuess]:
         plan=replace(sc.plan, horizon=(n - 1) * h, knots=None, max_horizon=None,
                      time_weight=0.0, init="linear"),
     )
+    from ..initializers import InitialGuess
+
     guess = InitialGuess(
         states=states,
         commands=np.clip(commands, *sc.platform.command_bounds),
@@ -344,11 +349,21 @@ class WarmReplanner:
         from ..solve import plan_scenario
 
         t0 = time.perf_counter()
+        # the budget counts from here: building the shifted problem and the NLP spend it too
+        budget = request.budget
+        deadline = None if budget is None else time.monotonic() + budget
         try:
             scenario, guess = shifted_problem(request)
             limit = self.iterations if self.step == "rti" else self.max_iter
-            scenario = scenario.with_plan(max_iter=limit, time_limit=request.budget)
-            plan = plan_scenario(scenario, guess=guess, quiet=True)
+            scenario = scenario.with_plan(max_iter=limit, time_limit=None)
+            # "fast" (IPOPT), not the default "auto": a shrinking horizon changes the knot
+            # count N at every replan, and FATROP's C kernels are compiled per problem shape
+            # (tens of seconds for each new N); its CasADi interface also takes no dual warm
+            # start, and the shifted multipliers are what makes a replan converge in a few
+            # iterations
+            plan = plan_scenario(
+                scenario, guess=guess, method="fast", quiet=True, deadline=deadline
+            )
         except (ValueError, RuntimeError) as exc:
             return ReplanResult(None, time.perf_counter() - t0, 0, f"error: {exc}")
         seconds = time.perf_counter() - t0

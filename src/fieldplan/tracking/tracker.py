@@ -140,6 +140,14 @@ class Tracker:
                     x[j] = step[0] @ x[j] + step[1] @ f[j]
         return x
 
+    def controller(
+        self, first: np.ndarray, schedule: ReplanSchedule | None = None
+    ) -> Controller:
+        """A per-step :class:`Controller` of this plan, started at the first camera frame
+        ``first (M, D)`` (what a real-time loop drives one step at a time), replanning on
+        the way with ``schedule``."""
+        return Controller(self, first, schedule)
+
     def execute(
         self, platform: Platform, schedule: ReplanSchedule | None = None
     ) -> dict[str, Any]:
@@ -151,141 +159,234 @@ class Tracker:
         was in force. Ctrl-C ends the loop early; the record then holds the samples so far
         and ``"interrupted": True``.
         """
-        plan = self.plan
-        ctrl = self.settings.controller
-        alloc = self.settings.allocation
-        ref, forces_ref, commands_ref = extended_reference(plan, self.settings.settle)
-        planned = ref.copy()
-        n, m = ref.shape[:2]
-        dim = self.model.dim
-        allocator = make_allocator(alloc.solver, self.problem)
-        field = self.model.field
         simulated = isinstance(platform, SimulatedPlatform)
-
-        measured = np.empty((n, m, dim))
-        actual = np.full((n, m, 2 * dim), math.nan)
-        commands = np.empty((n - 1, self.model.actuators.count))
-        desired = np.zeros((n - 1, m, dim))
-        achieved = np.zeros((n - 1, m, dim))
-        saturated = np.zeros(n - 1, dtype=bool)
-        seconds = np.zeros(n - 1)
-
         first = platform.measure()
-        # only bodies with a velocity state use the velocity estimate; with overdamped bodies
-        # alone the filter's output is never used, and any sample time will do
-        massive = any(getattr(b, "kind", "") != "overdamped" for b in self.model.bodies)
-        t_filter = float(ctrl.filter_time) if massive else self.sample_time  # type: ignore[arg-type]
-        est = VelocityFilter(t_filter, self.sample_time, first, velocities=ref[0][:, 1::2])
-        d = ctrl.delay_compensation
-        ref_est = VelocityFilter(
-            t_filter, self.sample_time, ref[0][:, 0::2], velocities=ref[0][:, 1::2]
-        )
-        observer = None
-        if ctrl.disturbance_observer and ctrl.mode == "feedback":
-            noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in __init__
-            rate = ctrl.observer_rate * self.problem.force_scale
-            observer = DisturbanceObserver(self.model.bodies, self.sample_time, first, noise, rate)
-        d_hat = np.zeros((m, dim))
+        ctl = self.controller(first, schedule)
+        n = ctl.n_steps + 1
         p = first
         done = n - 1
+        k = 0
         try:
             for k in range(n - 1):
                 if k > 0:
                     p = platform.measure()
-                measured[k] = p
                 if simulated:
-                    actual[k] = platform.state  # type: ignore[attr-defined]
-                if schedule is not None:
-                    delta = schedule.takeover(k, ref, forces_ref, commands_ref)
-                    if delta is not None:  # no jump in the filtered reference
-                        ref_est.shift(delta[:, 0::2], delta[:, 1::2])
-                x_hat = est.estimate(p)
-                x_ref_f = ref_est.estimate(ref[k, :, 0::2])
-                if ctrl.mode == "open_loop":
-                    v = np.asarray(commands_ref[k], dtype=float)
-                    commands[k] = v
-                    desired[k] = forces_ref[k]
-                    achieved[k] = field_forces(field, p, v)
-                    if schedule is not None:
-                        schedule.start(k, x_hat + (ref[k] - x_ref_f))
-                    platform.apply(v)
-                    continue
-                if observer is not None:
-                    d_hat = observer.correct(p)
-                if d:
-                    x_hat = self._predict(x_hat, achieved, k, d, d_hat)
-                x_ref = x_ref_f if ctrl.filter_reference else ref[k]
-                if schedule is not None:
-                    # the estimate with the velocity filter's lag on the reference removed
-                    schedule.start(k, x_hat + (ref[k] - x_ref_f))
-                err = x_hat - x_ref
-                u = forces_ref[k] - np.einsum("mij,mj->mi", self.gains, err) - d_hat
-                p_hat = x_hat[:, 0::2]
-                if ctrl.gain_position == "midpoint":
-                    p_eval = p_hat + 0.5 * (ref[k + 1, :, 0::2] - ref[k, :, 0::2])
-                else:
-                    p_eval = p_hat
-                if self.linearization is None:
-                    res = allocate(
-                        allocator,
-                        self.field_gains(p_eval),
-                        u,
-                        alloc.saturation_rtol,
-                        alloc.saturation_atol,
-                    )
-                else:
-                    planned_v = np.asarray(commands_ref[k], dtype=float)
-                    previous = commands[k - 1] if k > 0 else planned_v
-                    one, two = (
-                        (planned_v, previous)
-                        if alloc.linearize_at == "plan"
-                        else (previous, planned_v)
-                    )
-                    res = allocate_nonlinear(
-                        allocator,
-                        self.linearization,
-                        p_eval,
-                        u,
-                        one,
-                        alloc.gauss_newton,
-                        alloc.saturation_rtol,
-                        alloc.saturation_atol,
-                        alternatives=(two, self._probe),
-                    )
-                commands[k] = res.commands
-                desired[k] = u
-                achieved[k] = res.achieved
-                saturated[k] = res.saturated
-                seconds[k] = res.seconds
-                if observer is not None:  # the force applied at the time the camera showed
-                    observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
-                platform.apply(res.commands)
+                    ctl.actual[k] = platform.state  # type: ignore[attr-defined]
+                platform.apply(ctl.step(k, p))
         except KeyboardInterrupt:
             done = k  # steps 0..k-1 were applied; the state at k is the last one
-        measured[done] = platform.measure()
+        ctl.measured[done] = platform.measure()
         if simulated:
-            actual[done] = platform.state  # type: ignore[attr-defined]
+            ctl.actual[done] = platform.state  # type: ignore[attr-defined]
+        return ctl.record(done)
+
+
+class Controller:
+    """The tracker's loop body, one control step at a time: eqs. (27)-(29) and allocation.
+
+    :meth:`step` takes the camera frame of step ``k`` and returns the commands to hold until
+    step ``k + 1``; the arrays of the run (``measured``, ``commands``, forces, ...) fill as it
+    goes and :meth:`record` returns them. :meth:`predicted_measurement` is the model's guess
+    of the next frame, for a frame (or an object in it) that did not arrive.
+
+    The reference is the plan followed by ``settings.settle`` seconds holding its final
+    state (:func:`extended_reference`; ``n_steps`` control steps in all). With a
+    ``schedule``, every step first lets a finished replan take over (the new plan is spliced
+    into the reference in force, ``ref``, and the reference's velocity filter is moved by the
+    change so that its output does not jump), then asks for a replan when one is due, from
+    the estimate with the filter's lag on the reference removed.
+
+    Parameters
+    ----------
+    tracker
+        The tracker whose plan, gains and allocation problem are used.
+    first
+        ``(M, D)`` the first camera frame.
+    schedule
+        Replanning while executing (default: none).
+    """
+
+    def __init__(
+        self, tracker: Tracker, first: np.ndarray, schedule: ReplanSchedule | None = None
+    ) -> None:
+        self.tracker = tracker
+        self.schedule = schedule
+        ctrl = tracker.settings.controller
+        self.ctrl = ctrl
+        self.alloc = tracker.settings.allocation
+        #: the reference in force (a replan's takeover changes it in place), its forces and
+        #: commands; ``planned`` is the plan that started, extended the same way
+        self.ref, self.forces_ref, self.commands_ref = extended_reference(
+            tracker.plan, tracker.settings.settle
+        )
+        ref = self.ref
+        self.planned = ref.copy()
+        n, m = ref.shape[:2]
+        self.n_steps = n - 1
+        dim = tracker.model.dim
+        self.allocator = make_allocator(self.alloc.solver, tracker.problem)
+        self.measured = np.empty((n, m, dim))
+        self.actual = np.full((n, m, 2 * dim), math.nan)
+        self.commands = np.empty((n - 1, tracker.model.actuators.count))
+        self.desired = np.zeros((n - 1, m, dim))
+        self.achieved = np.zeros((n - 1, m, dim))
+        self.saturated = np.zeros(n - 1, dtype=bool)
+        self.seconds = np.zeros(n - 1)
+        ts = tracker.sample_time
+        # only bodies with a velocity state use the velocity estimate; with overdamped bodies
+        # alone the filter's output is never used, and any sample time will do
+        massive = any(getattr(b, "kind", "") != "overdamped" for b in tracker.model.bodies)
+        t_filter = float(ctrl.filter_time) if massive else ts  # type: ignore[arg-type]
+        self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
+        self.ref_est = VelocityFilter(t_filter, ts, ref[0][:, 0::2], velocities=ref[0][:, 1::2])
+        self.observer: DisturbanceObserver | None = None
+        if ctrl.disturbance_observer and ctrl.mode == "feedback":
+            noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in Tracker
+            rate = ctrl.observer_rate * tracker.problem.force_scale
+            self.observer = DisturbanceObserver(tracker.model.bodies, ts, first, noise, rate)
+        self.d_hat = np.zeros((m, dim))
+        self._last_p = np.array(first, dtype=float)
+        self._last_k = -1
+
+    def restart(self, first: np.ndarray) -> None:
+        """Start again from the camera frame ``first (M, D)``, keeping the gains, the
+        observer's design and the allocator (a real-time loop builds the controller before
+        the platform's first frame and restarts it there, before the first step)."""
+        ts = self.tracker.sample_time
+        ref = self.ref
+        t_filter = self.est.filter_time
+        self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
+        self.ref_est = VelocityFilter(t_filter, ts, ref[0][:, 0::2], velocities=ref[0][:, 1::2])
+        if self.observer is not None:
+            self.observer.reset(first)
+        self.d_hat = np.zeros_like(self.d_hat)
+        self._last_p = np.array(first, dtype=float)
+        self._last_k = -1
+
+    def predicted_measurement(self) -> np.ndarray:
+        """``(M, D)`` the model's prediction of the next camera frame, m.
+
+        With the disturbance observer: its own prediction under the forces applied (a frame
+        replaced by it leaves the observer's estimate as it is). Without: the last frame moved
+        on with the filtered velocity and the force applied at the camera's time.
+        """
+        if self.observer is not None:
+            return self.observer.predicted_positions()
+        t = self.tracker
+        ts = t.sample_time
+        k = self._last_k
+        d = self.ctrl.delay_compensation
+        me = t.model.effective_masses()[:, None]
+        f = self.achieved[k - d] if 0 <= k - d < len(self.achieved) else 0.0
+        vel = self.est._velocity  # the filter's velocity at the last frame
+        return self._last_p + ts * vel + 0.5 * ts * ts * f / me
+
+    def step(self, k: int, p: np.ndarray) -> np.ndarray:
+        """The commands ``(A,)`` for step ``k`` from the camera frame ``p (M, D)``."""
+        t = self.tracker
+        ctrl = self.ctrl
+        alloc = self.alloc
+        field = t.model.field
+        schedule = self.schedule
+        commands, desired, achieved = self.commands, self.desired, self.achieved
+        ref, forces_ref, commands_ref = self.ref, self.forces_ref, self.commands_ref
+        observer = self.observer
+        d = ctrl.delay_compensation
+        m, dim = achieved.shape[1:]
+        self.measured[k] = p
+        self._last_p = np.array(p, dtype=float)
+        self._last_k = k
         if schedule is not None:
-            schedule.finish(done * self.sample_time)
+            delta = schedule.takeover(k, ref, forces_ref, commands_ref)
+            if delta is not None:  # no jump in the filtered reference
+                self.ref_est.shift(delta[:, 0::2], delta[:, 1::2])
+        x_hat = self.est.estimate(p)
+        x_ref_f = self.ref_est.estimate(ref[k, :, 0::2])
+        if ctrl.mode == "open_loop":
+            v = np.asarray(commands_ref[k], dtype=float)
+            commands[k] = v
+            desired[k] = forces_ref[k]
+            achieved[k] = field_forces(field, p, v)
+            if schedule is not None:
+                schedule.start(k, x_hat + (ref[k] - x_ref_f))
+            return v
+        if observer is not None:
+            self.d_hat = observer.correct(p)
+        d_hat = self.d_hat
+        if d:
+            x_hat = t._predict(x_hat, achieved, k, d, d_hat)
+        x_ref = x_ref_f if ctrl.filter_reference else ref[k]
+        if schedule is not None:
+            # the estimate with the velocity filter's lag on the reference removed
+            schedule.start(k, x_hat + (ref[k] - x_ref_f))
+        err = x_hat - x_ref
+        u = forces_ref[k] - np.einsum("mij,mj->mi", t.gains, err) - d_hat
+        p_hat = x_hat[:, 0::2]
+        if ctrl.gain_position == "midpoint":
+            p_eval = p_hat + 0.5 * (ref[k + 1, :, 0::2] - ref[k, :, 0::2])
+        else:
+            p_eval = p_hat
+        if t.linearization is None:
+            res = allocate(
+                self.allocator,
+                t.field_gains(p_eval),
+                u,
+                alloc.saturation_rtol,
+                alloc.saturation_atol,
+            )
+        else:
+            planned = np.asarray(commands_ref[k], dtype=float)
+            previous = commands[k - 1] if k > 0 else planned
+            first, second = (
+                (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
+            )
+            res = allocate_nonlinear(
+                self.allocator,
+                t.linearization,
+                p_eval,
+                u,
+                first,
+                alloc.gauss_newton,
+                alloc.saturation_rtol,
+                alloc.saturation_atol,
+                alternatives=(second, t._probe),
+            )
+        commands[k] = res.commands
+        desired[k] = u
+        achieved[k] = res.achieved
+        self.saturated[k] = res.saturated
+        self.seconds[k] = res.seconds
+        if observer is not None:  # the force applied at the time the camera showed
+            observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
+        return np.asarray(res.commands)
+
+    def record(self, done: int | None = None) -> dict[str, Any]:
+        """The recorded arrays (see :class:`Run`) after ``done`` applied steps (default: all
+        ``n_steps``; fewer marks the run ``"interrupted"``); closes the replan schedule's
+        record at that time."""
+        n = self.n_steps + 1
+        done = n - 1 if done is None else done
         keep = done + 1
+        if self.schedule is not None:
+            self.schedule.finish(done * self.tracker.sample_time)
         rec: dict[str, Any] = {
-            "times": np.arange(keep) * self.sample_time,
-            "reference": planned[:keep],
-            "measured": measured[:keep],
-            "actual": actual[:keep],
-            "commands": commands[:done],
-            "desired_forces": desired[:done],
-            "achieved_forces": achieved[:done],
-            "saturated": saturated[:done],
-            "allocation_seconds": seconds[:done],
-            "allocation_retries": int(getattr(allocator, "retries", 0)),
-            "allocation_fallbacks": int(getattr(allocator, "fallbacks", 0)),
+            "times": np.arange(keep) * self.tracker.sample_time,
+            "reference": self.planned[:keep],
+            "measured": self.measured[:keep],
+            "actual": self.actual[:keep],
+            "commands": self.commands[:done],
+            "desired_forces": self.desired[:done],
+            "achieved_forces": self.achieved[:done],
+            "saturated": self.saturated[:done],
+            "allocation_seconds": self.seconds[:done],
+            "allocation_retries": int(getattr(self.allocator, "retries", 0)),
+            "allocation_fallbacks": int(getattr(self.allocator, "fallbacks", 0)),
             "interrupted": done < n - 1,
         }
-        if schedule is not None:
-            rec["tracked"] = ref[:keep]
-            rec["replans"] = schedule.events
-            rec["in_force"] = schedule.in_force
+        if self.schedule is not None:
+            rec["tracked"] = self.ref[:keep]
+            rec["replans"] = self.schedule.events
+            rec["in_force"] = self.schedule.in_force
         return rec
 
 
