@@ -33,10 +33,13 @@ def test_mp4_and_gif_from_the_command_line_without_a_system_ffmpeg(
     head = mp4.read_bytes()[:12]
     assert head[4:8] == b"ftyp"  # an MP4 container
     frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(mp4))
-    assert abs(frames - (1.0 * 25 + 1)) <= 2 and seconds == pytest.approx(1.0, abs=0.1)
+    # the 1 s plan and the command line's 0.5 s of settling past its end
+    length = float(load_run(out).times[-1])
+    assert length == pytest.approx(1.5)
+    assert abs(frames - (length * 25 + 1)) <= 2 and seconds == pytest.approx(length, abs=0.1)
     assert main(["track", str(plan_file), "-o", str(out), "--ideal", "--animate", str(gif)]) == 0
     with Image.open(gif) as im:
-        assert abs(im.n_frames - (1.0 * 25 + 1)) <= 2
+        assert abs(im.n_frames - (length * 25 + 1)) <= 2
     capsys.readouterr()
 
 

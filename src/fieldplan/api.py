@@ -636,6 +636,29 @@ class TrackOptions:
         Use the disturbance observer (False: the paper's eq. 29 as written).
     allocator
         Allocation QP solver, ``"daqp"`` or ``"bvls"``.
+    observer_rate
+        The disturbance observer's design rate of change of the disturbance, per second, in
+        units of one actuator's peak force (default 0.5).
+    settle
+        Seconds the run goes on past the plan's end holding its final reference (default
+        0.5, as on the command line; 0: the plan's time only).
+    disturb
+        Disturbances of the simulated plant, as text (one or several):
+        ``"kick:object=K,t=T,dv=[vx,vy]"``, ``"stick:object=K,t0=A,t1=B"``,
+        ``"drift:object=K,force=[Fx,Fy]"`` (see :mod:`fieldplan.tracking.disturbances`).
+    replan
+        Replan every ``replan`` seconds while executing, from the estimated state (default
+        ``None``: no replanning; see :mod:`fieldplan.tracking.replan`).
+    replan_horizon
+        Receding horizon, s, rejoining the plan in force (default: shrinking, to the plan's
+        final time). Needs ``replan``.
+    replan_latency
+        ``"measured"`` (a replan takes over after its compute time) or ``"fixed:S"``
+        (after S s; deterministic runs).
+    replan_step
+        ``"full"`` (a warm-started solve to convergence) or ``"rti"``.
+    replan_iterations
+        Solver iterations of an ``"rti"`` step.
     log
         ``True``: warnings and per-run progress on stderr; ``False``: none; a callable:
         called with each line.
@@ -655,6 +678,14 @@ class TrackOptions:
     delay_compensation: int | None = None
     observer: bool = True
     allocator: str = "daqp"
+    observer_rate: float | None = None
+    settle: float = 0.5
+    disturb: str | Sequence[str] = ()
+    replan: float | None = None
+    replan_horizon: float | None = None
+    replan_latency: str = "measured"
+    replan_step: str = "full"
+    replan_iterations: int = 3
     log: bool | Callable[[str], None] = True
 
 
@@ -666,6 +697,7 @@ def track_settings(
     options: TrackOptions,
     field_model: str = "monopole",
     scenario: Mapping[str, Any] | None = None,
+    drag_bodies: bool | None = None,
 ) -> TrackSettings:
     """The tracker's settings that ``options`` describe.
 
@@ -678,6 +710,10 @@ def track_settings(
     scenario
         The plan's scenario (plain dict): scales the default camera noise to a workspace
         smaller than Magman's.
+    drag_bodies
+        Every object a ``drag`` body: the monopole's default mismatch is then
+        :data:`~fieldplan.tracking.settings.CLI_MISMATCH_DRAG` (default: read from
+        ``scenario``).
 
     Returns
     -------
@@ -689,9 +725,12 @@ def track_settings(
     InputError
         A bad value; the message's source is the option's name (``noise``, ``mismatch``).
     """
+    from .tracking.disturbances import parse_disturbance
+    from .tracking.replan import ReplanSettings
     from .tracking.settings import (
         CLI_DELAY,
         CLI_MISMATCH,
+        CLI_MISMATCH_DRAG,
         CLI_MISMATCH_GENERIC,
         CLI_NOISE,
         AllocationSettings,
@@ -708,7 +747,11 @@ def track_settings(
         texts = [given]
     elif given is not None and not isinstance(given, Mismatch):
         texts = [str(t) for t in given]
+    if drag_bodies is None:
+        drag_bodies = scenario is not None and _all_drag(scenario)
     default = CLI_MISMATCH if field_model == "monopole" else CLI_MISMATCH_GENERIC
+    if drag_bodies and field_model == "monopole":
+        default = CLI_MISMATCH_DRAG
     mismatch = Mismatch() if (o.no_mismatch or o.ideal) else default
     if isinstance(given, Mismatch):
         mismatch = given
@@ -732,9 +775,43 @@ def track_settings(
     comp = delay if o.delay_compensation is None else o.delay_compensation
     if comp < 0:
         raise InputError("delay_compensation", None, f"must be >= 0, got {comp}")
+    rate = o.observer_rate
+    if rate is not None and not (
+        isinstance(rate, int | float) and math.isfinite(rate) and rate > 0
+    ):
+        raise InputError("observer_rate", None, f"must be a positive rate per second, got {rate}")
+    replan = None
+    if o.replan is None:
+        if o.replan_horizon is not None:
+            raise InputError("replan_horizon", None, "needs --replan PERIOD")
+    else:
+        try:
+            replan = ReplanSettings(
+                period=o.replan,
+                horizon=o.replan_horizon,
+                latency=o.replan_latency,
+                step=o.replan_step,
+                iterations=o.replan_iterations,
+            )
+        except ValueError as exc:
+            raise InputError("replan", None, str(exc)) from None
+    disturb = (o.disturb,) if isinstance(o.disturb, str) else tuple(str(d) for d in o.disturb)
+    for spec in disturb:
+        try:
+            parse_disturbance(spec)
+        except ValueError as exc:
+            raise InputError("disturb", None, str(exc)) from None
+    settle = o.settle
+    if not (isinstance(settle, int | float) and math.isfinite(settle) and 0 <= settle <= 60):
+        raise InputError("settle", None, f"must be between 0 and 60 s, got {settle}")
+    rate_option: dict[str, Any] = {} if rate is None else {"observer_rate": float(rate)}
     try:
         settings = TrackSettings(
-            plant=PlantSettings(mismatch=mismatch, noise=noise, delay=delay),
+            settle=float(settle),
+            replan=replan,
+            plant=PlantSettings(
+                mismatch=mismatch, noise=noise, delay=delay, disturbances=disturb
+            ),
             controller=ControllerSettings(
                 lqr_input=o.lqr,
                 filter_time=o.filter_time,
@@ -743,6 +820,7 @@ def track_settings(
                 disturbance_observer=o.observer,
                 # an explicit camera noise; else 0.1 % of the workspace, as the plant's default
                 observer_noise=noise if o.noise and noise > 0 else None,
+                **rate_option,
             ),
             allocation=AllocationSettings(solver=o.allocator),
         )
@@ -768,6 +846,14 @@ def track_settings(
             f"monopole field, not of {field_model!r}: use gain and gain_spread",
         )
     return settings
+
+
+def _all_drag(scenario: Mapping[str, Any]) -> bool:
+    """Whether every object of a scenario (plain dict) is a ``drag`` body."""
+    try:
+        return all(o.get("body") == "drag" for o in scenario["objects"])
+    except (KeyError, TypeError, AttributeError):
+        return False
 
 
 def field_model_of(plan: Plan) -> str:
@@ -802,8 +888,11 @@ def track_outcomes(plan: Plan, options: TrackOptions) -> tuple[Run | None, list[
     Returns
     -------
     main, outcomes
-        The first finished run (``None`` when none finished) and every run's outcome.
+        The first finished run (``None`` when none finished) and every run's outcome. After
+        Ctrl-C, ``outcomes`` holds the runs that came back (fewer than ``options.runs`` when
+        some never started) and a run cut short has ``run.interrupted``.
     """
+    from .tracking.disturbances import parse_disturbance
     from .tracking.ensemble import track_many
     from .tracking.tracker import Tracker
 
@@ -822,6 +911,12 @@ def track_outcomes(plan: Plan, options: TrackOptions) -> tuple[Run | None, list[
         Tracker(plan, settings)  # validates the plan against its scenario before any work
     except (ValueError, InputError) as exc:
         raise InputError("plan", "scenario", str(exc)) from None
+    dim = plan.states.shape[2] // 2
+    for spec in settings.plant.disturbances:
+        try:
+            parse_disturbance(spec).check(plan.n_objects, dim)
+        except ValueError as exc:
+            raise InputError("disturb", None, str(exc)) from None
     seeds = [options.seed + i for i in range(options.runs)]
     cpus = os.cpu_count() or 1
     workers = min(options.workers or cpus, cpus)
@@ -841,6 +936,14 @@ def track_outcomes(plan: Plan, options: TrackOptions) -> tuple[Run | None, list[
 
     if options.runs > 1:
         say(f"fieldplan track: {options.runs} runs on {min(workers, options.runs)} processes")
+    if settings.replan is not None:
+        rp = settings.replan
+        say(
+            f"fieldplan track: replanning every {rp.period:g} s "
+            f"({'shrinking horizon' if rp.horizon is None else f'receding {rp.horizon:g} s'}, "
+            f"{rp.step} step, latency {rp.latency}); a replan of "
+            f"{plan.n_objects} objects takes seconds with the current solver"
+        )
     outcomes, ensemble = track_many(plan, settings, seeds, workers=workers, progress=progress)
     for o in outcomes:
         if o.run is None:

@@ -42,6 +42,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from .replan import ReplanSettings
+
 #: Names accepted by ``--mismatch`` and :meth:`Mismatch.parse`, with their meaning.
 MISMATCH_HELP = {
     "c": "relative error of the field constant c of the plant vs the model (0.1 = +10 %)",
@@ -51,6 +53,7 @@ MISMATCH_HELP = {
     "rolling": "rolling resistance coefficient C_rr (force C_rr m g against the motion)",
     "gain": "relative error of the plant's force, any field (0.1 = every force 10 % stronger)",
     "gain_spread": "per-object relative standard deviation of the force, drawn per run",
+    "drag": "relative error of a drag body's drag coefficient (0.1 = plant drag 10 % higher)",
 }
 
 
@@ -76,6 +79,9 @@ class Mismatch:
         times the model's (for the monopole it multiplies ``c``).
     gain_spread
         Standard deviation of a further per-object relative force error, drawn per run.
+    drag
+        Relative error of the drag coefficient of ``drag`` bodies: plant drag
+        ``(1 + drag) gamma`` (then ``damping`` adds to it).
 
     ``c``, ``b`` and ``c_spread`` are the monopole's constants and are refused for any
     other field. ``damping`` and ``rolling`` act on bodies with mass (point and drag
@@ -92,6 +98,7 @@ class Mismatch:
     rolling: float = 0.0
     gain: float = 0.0
     gain_spread: float = 0.0
+    drag: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -99,8 +106,8 @@ class Mismatch:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"mismatch {f.name} must be a finite number, got {v!r}")
             object.__setattr__(self, f.name, float(v))
-        if self.c <= -1 or self.b <= -1 or self.gain <= -1:
-            raise ValueError("mismatch c, b and gain must be above -1 (a relative error)")
+        if self.c <= -1 or self.b <= -1 or self.gain <= -1 or self.drag <= -1:
+            raise ValueError("mismatch c, b, gain and drag must be above -1 (a relative error)")
         for name in ("c_spread", "damping", "rolling", "gain_spread"):
             if getattr(self, name) < 0:
                 raise ValueError(f"mismatch {name} must not be negative")
@@ -137,7 +144,7 @@ class Mismatch:
         return ",".join(
             f"{k}={v:g}"
             for k, v in asdict(self).items()
-            if not (k in ("gain", "gain_spread") and v == 0)
+            if not (k in ("gain", "gain_spread", "drag") and v == 0)
         )
 
     @property
@@ -166,6 +173,8 @@ class PlantSettings:
         0.9 is typical of hardened steel balls.
     gravity
         m/s^2, for the rolling resistance.
+    disturbances
+        Spec strings of :mod:`fieldplan.tracking.disturbances` (kicks, sticks, drifts).
     """
 
     mismatch: Mismatch = field(default_factory=Mismatch)
@@ -174,6 +183,7 @@ class PlantSettings:
     fine_step: float = 0.001
     restitution: float = 0.9
     gravity: float = 9.81
+    disturbances: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.mismatch, Mismatch):
@@ -186,6 +196,10 @@ class PlantSettings:
             raise ValueError(f"fine_step must be in (0, 0.001] s, got {self.fine_step!r}")
         if not (0 <= self.restitution <= 1):
             raise ValueError(f"restitution must be in [0, 1], got {self.restitution!r}")
+        from .disturbances import parse_disturbances
+
+        object.__setattr__(self, "disturbances", tuple(str(d) for d in self.disturbances))
+        parse_disturbances(self.disturbances)
 
 
 @dataclass(frozen=True)
@@ -325,11 +339,23 @@ class AllocationSettings:
 
 @dataclass(frozen=True)
 class TrackSettings:
-    """Everything that decides a run, besides the plan and the seed."""
+    """Everything that decides a run, besides the plan and the seed.
+
+    ``settle`` (s, default 0) continues the run past the plan's end, holding its final
+    reference (the command line uses 0.5 s); ``replan`` (default ``None``: none) replans
+    while executing, see :class:`~fieldplan.tracking.replan.ReplanSettings`.
+    """
 
     plant: PlantSettings = field(default_factory=PlantSettings)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     allocation: AllocationSettings = field(default_factory=AllocationSettings)
+    settle: float = 0.0
+    replan: ReplanSettings | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.settle) and self.settle >= 0):
+            raise ValueError(f"settle must be a non-negative number of seconds, got "
+                             f"{self.settle!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (what run files store)."""
@@ -338,7 +364,7 @@ class TrackSettings:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any]) -> TrackSettings:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
-        _known(doc, "settings", {"plant", "controller", "allocation"})
+        _known(doc, "settings", {"plant", "controller", "allocation", "settle", "replan"})
         plant = dict(doc.get("plant", {}))
         _known(plant, "plant", {f.name for f in fields(PlantSettings)})
         mm = plant.pop("mismatch", {})
@@ -349,10 +375,17 @@ class TrackSettings:
             ctrl["q"] = tuple(ctrl["q"])
         alloc = dict(doc.get("allocation", {}))
         _known(alloc, "allocation", {f.name for f in fields(AllocationSettings)})
+        if "disturbances" in plant:
+            plant["disturbances"] = tuple(plant["disturbances"])
+        rep = doc.get("replan")
+        if rep is not None:
+            _known(rep, "replan", {f.name for f in fields(ReplanSettings)})
         return cls(
             plant=PlantSettings(mismatch=Mismatch(**mm), **plant),
             controller=ControllerSettings(**ctrl),
             allocation=AllocationSettings(**alloc),
+            settle=float(doc.get("settle", 0.0)),
+            replan=ReplanSettings(**rep) if rep is not None else None,
         )
 
 
@@ -363,6 +396,11 @@ CLI_MISMATCH = Mismatch(c=0.05, b=0.02, c_spread=0.05, damping=0.01, rolling=0.0
 #: The same for a field other than the monopole: the monopole's net ~5 % weaker peak force
 #: and 5 % per-object spread, as a relative force-gain error.
 CLI_MISMATCH_GENERIC = Mismatch(gain=-0.05, gain_spread=0.05, damping=0.01, rolling=0.002)
+#: The same for plans whose objects are all ``drag`` bodies (particles in a fluid): their drag
+#: already is the viscous force the model knows, so the mismatch is a 10 % error of the drag
+#: coefficient instead of an extra 0.01 N s/m (which doubles the drag of the 0.01 N s/m
+#: particles of ``examples/levitation3d.toml``), and no rolling resistance (they do not roll).
+CLI_MISMATCH_DRAG = replace(CLI_MISMATCH, damping=0.0, rolling=0.0, drag=0.1)
 CLI_NOISE = 0.0002
 CLI_DELAY = 1
 

@@ -43,6 +43,7 @@ from .allocation import (
 from .estimator import DisturbanceObserver, VelocityFilter
 from .lqr import body_gain, body_model
 from .platform import Platform, SimulatedPlatform, field_forces
+from .replan import Replanner, ReplanSchedule, make_replanner
 from .run import Run
 from .settings import TrackSettings
 
@@ -139,28 +140,45 @@ class Tracker:
                     x[j] = step[0] @ x[j] + step[1] @ f[j]
         return x
 
-    def controller(self, first: np.ndarray) -> Controller:
+    def controller(
+        self, first: np.ndarray, schedule: ReplanSchedule | None = None
+    ) -> Controller:
         """A per-step :class:`Controller` of this plan, started at the first camera frame
-        ``first (M, D)`` (what a real-time loop drives one step at a time)."""
-        return Controller(self, first)
+        ``first (M, D)`` (what a real-time loop drives one step at a time), replanning on
+        the way with ``schedule``."""
+        return Controller(self, first, schedule)
 
-    def execute(self, platform: Platform) -> dict[str, Any]:
-        """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`)."""
-        n = self.plan.states.shape[0]
+    def execute(
+        self, platform: Platform, schedule: ReplanSchedule | None = None
+    ) -> dict[str, Any]:
+        """Run the loop on ``platform``; return the recorded arrays (see :class:`Run`).
+
+        The run lasts the plan plus ``settings.settle`` seconds (the final reference held,
+        no planned force). With a ``schedule`` the reference is replanned on the way (see
+        :mod:`fieldplan.tracking.replan`): ``"tracked"`` in the record is the reference that
+        was in force. Ctrl-C ends the loop early; the record then holds the samples so far
+        and ``"interrupted": True``.
+        """
         simulated = isinstance(platform, SimulatedPlatform)
         first = platform.measure()
-        ctl = self.controller(first)
+        ctl = self.controller(first, schedule)
+        n = ctl.n_steps + 1
         p = first
-        for k in range(n - 1):
-            if k > 0:
-                p = platform.measure()
-            if simulated:
-                ctl.actual[k] = platform.state  # type: ignore[attr-defined]
-            platform.apply(ctl.step(k, p))
-        ctl.measured[n - 1] = platform.measure()
+        done = n - 1
+        k = 0
+        try:
+            for k in range(n - 1):
+                if k > 0:
+                    p = platform.measure()
+                if simulated:
+                    ctl.actual[k] = platform.state  # type: ignore[attr-defined]
+                platform.apply(ctl.step(k, p))
+        except KeyboardInterrupt:
+            done = k  # steps 0..k-1 were applied; the state at k is the last one
+        ctl.measured[done] = platform.measure()
         if simulated:
-            ctl.actual[n - 1] = platform.state  # type: ignore[attr-defined]
-        return ctl.record()
+            ctl.actual[done] = platform.state  # type: ignore[attr-defined]
+        return ctl.record(done)
 
 
 class Controller:
@@ -171,22 +189,40 @@ class Controller:
     goes and :meth:`record` returns them. :meth:`predicted_measurement` is the model's guess
     of the next frame, for a frame (or an object in it) that did not arrive.
 
+    The reference is the plan followed by ``settings.settle`` seconds holding its final
+    state (:func:`extended_reference`; ``n_steps`` control steps in all). With a
+    ``schedule``, every step first lets a finished replan take over (the new plan is spliced
+    into the reference in force, ``ref``, and the reference's velocity filter is moved by the
+    change so that its output does not jump), then asks for a replan when one is due, from
+    the estimate with the filter's lag on the reference removed.
+
     Parameters
     ----------
     tracker
         The tracker whose plan, gains and allocation problem are used.
     first
         ``(M, D)`` the first camera frame.
+    schedule
+        Replanning while executing (default: none).
     """
 
-    def __init__(self, tracker: Tracker, first: np.ndarray) -> None:
+    def __init__(
+        self, tracker: Tracker, first: np.ndarray, schedule: ReplanSchedule | None = None
+    ) -> None:
         self.tracker = tracker
-        plan = tracker.plan
+        self.schedule = schedule
         ctrl = tracker.settings.controller
         self.ctrl = ctrl
         self.alloc = tracker.settings.allocation
-        ref = plan.states
+        #: the reference in force (a replan's takeover changes it in place), its forces and
+        #: commands; ``planned`` is the plan that started, extended the same way
+        self.ref, self.forces_ref, self.commands_ref = extended_reference(
+            tracker.plan, tracker.settings.settle
+        )
+        ref = self.ref
+        self.planned = ref.copy()
         n, m = ref.shape[:2]
+        self.n_steps = n - 1
         dim = tracker.model.dim
         self.allocator = make_allocator(self.alloc.solver, tracker.problem)
         self.measured = np.empty((n, m, dim))
@@ -202,8 +238,7 @@ class Controller:
         massive = any(getattr(b, "kind", "") != "overdamped" for b in tracker.model.bodies)
         t_filter = float(ctrl.filter_time) if massive else ts  # type: ignore[arg-type]
         self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
-        self.ref_pos = ref[..., 0::2]
-        self.ref_est = VelocityFilter(t_filter, ts, self.ref_pos[0], velocities=ref[0][:, 1::2])
+        self.ref_est = VelocityFilter(t_filter, ts, ref[0][:, 0::2], velocities=ref[0][:, 1::2])
         self.observer: DisturbanceObserver | None = None
         if ctrl.disturbance_observer and ctrl.mode == "feedback":
             noise = float(ctrl.observer_noise)  # type: ignore[arg-type] # set in Tracker
@@ -216,12 +251,12 @@ class Controller:
     def restart(self, first: np.ndarray) -> None:
         """Start again from the camera frame ``first (M, D)``, keeping the gains, the
         observer's design and the allocator (a real-time loop builds the controller before
-        the platform's first frame and restarts it there)."""
+        the platform's first frame and restarts it there, before the first step)."""
         ts = self.tracker.sample_time
-        ref = self.tracker.plan.states
+        ref = self.ref
         t_filter = self.est.filter_time
         self.est = VelocityFilter(t_filter, ts, first, velocities=ref[0][:, 1::2])
-        self.ref_est = VelocityFilter(t_filter, ts, self.ref_pos[0], velocities=ref[0][:, 1::2])
+        self.ref_est = VelocityFilter(t_filter, ts, ref[0][:, 0::2], velocities=ref[0][:, 1::2])
         if self.observer is not None:
             self.observer.reset(first)
         self.d_hat = np.zeros_like(self.d_hat)
@@ -249,40 +284,46 @@ class Controller:
     def step(self, k: int, p: np.ndarray) -> np.ndarray:
         """The commands ``(A,)`` for step ``k`` from the camera frame ``p (M, D)``."""
         t = self.tracker
-        plan = t.plan
         ctrl = self.ctrl
         alloc = self.alloc
         field = t.model.field
+        schedule = self.schedule
         commands, desired, achieved = self.commands, self.desired, self.achieved
-        ref = plan.states
-        ref_pos = self.ref_pos
+        ref, forces_ref, commands_ref = self.ref, self.forces_ref, self.commands_ref
         observer = self.observer
         d = ctrl.delay_compensation
         m, dim = achieved.shape[1:]
         self.measured[k] = p
         self._last_p = np.array(p, dtype=float)
         self._last_k = k
+        if schedule is not None:
+            delta = schedule.takeover(k, ref, forces_ref, commands_ref)
+            if delta is not None:  # no jump in the filtered reference
+                self.ref_est.shift(delta[:, 0::2], delta[:, 1::2])
         x_hat = self.est.estimate(p)
+        x_ref_f = self.ref_est.estimate(ref[k, :, 0::2])
         if ctrl.mode == "open_loop":
-            v = np.asarray(plan.commands[k], dtype=float)
+            v = np.asarray(commands_ref[k], dtype=float)
             commands[k] = v
-            desired[k] = plan.forces[k]
+            desired[k] = forces_ref[k]
             achieved[k] = field_forces(field, p, v)
+            if schedule is not None:
+                schedule.start(k, x_hat + (ref[k] - x_ref_f))
             return v
         if observer is not None:
             self.d_hat = observer.correct(p)
         d_hat = self.d_hat
         if d:
             x_hat = t._predict(x_hat, achieved, k, d, d_hat)
-        if ctrl.filter_reference:
-            x_ref = self.ref_est.estimate(ref_pos[k])
-        else:
-            x_ref = ref[k]
+        x_ref = x_ref_f if ctrl.filter_reference else ref[k]
+        if schedule is not None:
+            # the estimate with the velocity filter's lag on the reference removed
+            schedule.start(k, x_hat + (ref[k] - x_ref_f))
         err = x_hat - x_ref
-        u = plan.forces[k] - np.einsum("mij,mj->mi", t.gains, err) - d_hat
+        u = forces_ref[k] - np.einsum("mij,mj->mi", t.gains, err) - d_hat
         p_hat = x_hat[:, 0::2]
         if ctrl.gain_position == "midpoint":
-            p_eval = p_hat + 0.5 * (ref_pos[k + 1] - ref_pos[k])
+            p_eval = p_hat + 0.5 * (ref[k + 1, :, 0::2] - ref[k, :, 0::2])
         else:
             p_eval = p_hat
         if t.linearization is None:
@@ -294,7 +335,7 @@ class Controller:
                 alloc.saturation_atol,
             )
         else:
-            planned = np.asarray(plan.commands[k], dtype=float)
+            planned = np.asarray(commands_ref[k], dtype=float)
             previous = commands[k - 1] if k > 0 else planned
             first, second = (
                 (planned, previous) if alloc.linearize_at == "plan" else (previous, planned)
@@ -319,19 +360,52 @@ class Controller:
             observer.predict(achieved[k - d] if k >= d else np.zeros((m, dim)))
         return np.asarray(res.commands)
 
-    def record(self) -> dict[str, Any]:
-        """The recorded arrays (see :class:`Run`)."""
-        return {
-            "measured": self.measured,
-            "actual": self.actual,
-            "commands": self.commands,
-            "desired_forces": self.desired,
-            "achieved_forces": self.achieved,
-            "saturated": self.saturated,
-            "allocation_seconds": self.seconds,
+    def record(self, done: int | None = None) -> dict[str, Any]:
+        """The recorded arrays (see :class:`Run`) after ``done`` applied steps (default: all
+        ``n_steps``; fewer marks the run ``"interrupted"``); closes the replan schedule's
+        record at that time."""
+        n = self.n_steps + 1
+        done = n - 1 if done is None else done
+        keep = done + 1
+        if self.schedule is not None:
+            self.schedule.finish(done * self.tracker.sample_time)
+        rec: dict[str, Any] = {
+            "times": np.arange(keep) * self.tracker.sample_time,
+            "reference": self.planned[:keep],
+            "measured": self.measured[:keep],
+            "actual": self.actual[:keep],
+            "commands": self.commands[:done],
+            "desired_forces": self.desired[:done],
+            "achieved_forces": self.achieved[:done],
+            "saturated": self.saturated[:done],
+            "allocation_seconds": self.seconds[:done],
             "allocation_retries": int(getattr(self.allocator, "retries", 0)),
             "allocation_fallbacks": int(getattr(self.allocator, "fallbacks", 0)),
+            "interrupted": done < n - 1,
         }
+        if self.schedule is not None:
+            rec["tracked"] = self.ref[:keep]
+            rec["replans"] = self.schedule.events
+            rec["in_force"] = self.schedule.in_force
+        return rec
+
+
+def extended_reference(plan: Plan, settle: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(states (N + S, M, 2D), forces (N + S - 1, M, D), commands (N + S - 1, A))``: the
+    plan followed by ``S = round(settle / Ts)`` samples holding its final position at rest,
+    with no planned force and zero commands."""
+    s = int(round(settle / plan.sample_time))
+    states = np.array(plan.states, dtype=float)
+    forces = np.array(plan.forces, dtype=float)
+    commands = np.array(plan.commands, dtype=float)
+    if s <= 0:
+        return states, forces, commands
+    hold = states[-1].copy()
+    hold[:, 1::2] = 0.0
+    states = np.concatenate([states, np.repeat(hold[None], s, axis=0)])
+    forces = np.concatenate([forces, np.zeros((s,) + forces.shape[1:])])
+    commands = np.concatenate([commands, np.zeros((s,) + commands.shape[1:])])
+    return states, forces, commands
 
 
 def track(
@@ -339,6 +413,7 @@ def track(
     settings: TrackSettings | None = None,
     seed: int = 0,
     initial_state: np.ndarray | None = None,
+    replanner: Replanner | None = None,
 ) -> Run:
     """Execute ``plan`` in closed loop on a :class:`SimulatedPlatform` and measure it.
 
@@ -352,6 +427,9 @@ def track(
         Seed of every random draw of the run.
     initial_state
         ``(M, 2D)`` true initial state of the plant (default: the plan's first state).
+    replanner
+        Used when ``settings.replan`` is set (default: :func:`~fieldplan.tracking.replan.
+        make_replanner` of those settings).
 
     Returns
     -------
@@ -369,7 +447,16 @@ def track(
         initial_state=x0,
         model=tracker.model,
     )
-    rec = tracker.execute(platform)
+    schedule = None
+    if settings.replan is not None:
+        schedule = ReplanSchedule(
+            settings.replan,
+            replanner or make_replanner(settings.replan),
+            tracker.scenario,
+            plan,
+            len(plan.times) + int(round(settings.settle / plan.sample_time)),
+        )
+    rec = tracker.execute(platform, schedule)
     return Run.from_record(
         plan=plan,
         scenario=tracker.scenario,
