@@ -1,15 +1,10 @@
 """The solver layer: NLP methods of paper eq. (14) and their solvers, one module each.
 
-========== ============================================ ===============================
-method     formulation                                  solver
-========== ============================================ ===============================
-``fatrop`` stage-wise, compiled per-stage kernels       FATROP (BLASFEO for this CPU)
-           (:mod:`.fatrop`)
-``fast``   no force variables, mapped per-stage         IPOPT + MUMPS
-           kernels, pair screening, coil locality
-           (:mod:`.fast_nlp`, :mod:`.fast_ipopt`)
-``baseline`` eq. (14) as written (:mod:`.baseline`)     IPOPT + MUMPS
-========== ============================================ ===============================
+- ``fatrop``: stage-wise, compiled per-stage kernels (:mod:`.fatrop`); FATROP on a
+  BLASFEO built for this CPU (:mod:`.blasfeo`).
+- ``fast``: no force variables, mapped per-stage kernels, pair screening, coil locality
+  (:mod:`.fast_nlp`, :mod:`.fast_ipopt`); IPOPT + MUMPS.
+- ``baseline``: eq. (14) as written (:mod:`.baseline`); IPOPT + MUMPS.
 
 Each method is a :class:`Backend` that declares what it supports (:class:`Capabilities`);
 :func:`choose_backend` takes the first of :data:`BACKENDS` (fastest first) that supports a
