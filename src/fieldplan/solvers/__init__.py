@@ -134,8 +134,18 @@ class FatropBackend:
         return build_fatrop(scenario, model)
 
 
+class _IpoptBackend:
+    """What the IPOPT backends share: IPOPT comes with CasADi, and it is never passed over."""
+
+    def unavailable(self) -> str | None:
+        return None
+
+    def not_preferred(self, scenario: Scenario) -> str | None:
+        return None
+
+
 @dataclass(frozen=True)
-class FastBackend:
+class FastBackend(_IpoptBackend):
     """The ``fast`` method (:mod:`.fast_nlp`, :mod:`.fast_ipopt`)."""
 
     name: str = "fast"
@@ -144,12 +154,6 @@ class FastBackend:
         obstacles=False, free_time=True, warm_duals=True,
     )
 
-    def unavailable(self) -> str | None:
-        return None
-
-    def not_preferred(self, scenario: Scenario) -> str | None:
-        return None
-
     def build(self, scenario: Scenario, model: Model) -> Transcription:
         from .fast_ipopt import build_fast
 
@@ -157,7 +161,7 @@ class FastBackend:
 
 
 @dataclass(frozen=True)
-class BaselineBackend:
+class BaselineBackend(_IpoptBackend):
     """The ``baseline`` method (:mod:`.baseline`): everything eq. (14) can state."""
 
     name: str = "baseline"
@@ -165,12 +169,6 @@ class BaselineBackend:
         _ALL, _INTEGRATORS, frozenset({"*"}), frozenset({"*"}),
         obstacles=True, free_time=True, warm_duals=False,
     )
-
-    def unavailable(self) -> str | None:
-        return None
-
-    def not_preferred(self, scenario: Scenario) -> str | None:
-        return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
         from .baseline import build_baseline
