@@ -547,8 +547,10 @@ def run_fatrop(
     deadline: float | None,
     on_iteration: Callable[[int, np.ndarray], None] | None,
     should_stop: Callable[[], bool] | None,
+    max_iter: int | None = None,
 ) -> FatropSolve:
-    """Run ``solver(**args)`` in a worker thread, watching it from this one."""
+    """Run ``solver(**args)`` in a worker thread, watching it from this one; ``max_iter`` is
+    the solver's iteration limit (to name that ending)."""
     guard.reset(deadline)
     box: dict[str, Any] = {}
 
@@ -583,7 +585,7 @@ def run_fatrop(
     lam_w, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
     if stats.get("success"):
         status = "Solve_Succeeded"
-    elif iters >= int(args.get("_max_iter", 10**9)):
+    elif max_iter is not None and iters >= max_iter:
         status = "Maximum_Iterations_Exceeded"
     else:
         status = f"Fatrop_{stats.get('unified_return_status', 'failed')}"
@@ -668,6 +670,7 @@ def solve_fatrop(
     res = run_fatrop(
         solver, guard, args, deadline=deadline,
         on_iteration=on_iteration if progress is not None else None, should_stop=should_stop,
+        max_iter=scenario.plan.max_iter,
     )
     fst = res.stats.get("fatrop", {}) if isinstance(res.stats.get("fatrop"), dict) else {}
     extra["fatrop_time"] = {
@@ -684,7 +687,8 @@ def solve_fatrop(
         # warm start (its option warm_start_init_point is refused), so a warm start from
         # this plan is primal only
         extra["_duals"] = {"method": "fatrop", "x": res.lam_w[inverse], "g": res.lam_g}
-    if status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded"):
+    if status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
+                      "Maximum_Iterations_Exceeded"):  # the limits are the user's: kept
         # FATROP failed: IPOPT (the fast method) from the same warm start, logged
         log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
         extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
