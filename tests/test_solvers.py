@@ -20,7 +20,7 @@ from fieldplan.verify import verify_plan
 
 #: IPOPT stops at the scenario's tolerance (1e-8), FATROP at its floor
 #: (``fatrop.MIN_TOL = 1e-6``); at the same local optimum their costs agree to this
-#: relative tolerance (measured: 5e-5 and 1.6e-4 on the single-ball cases below).
+#: relative tolerance (measured: 5e-5 on the single-ball case below).
 COST_RTOL = 5e-4
 
 
@@ -89,10 +89,9 @@ needs_fatrop = pytest.mark.skipif(
 
 
 @needs_fatrop
-@pytest.mark.parametrize("hold", ["force", "command"])
-def test_fatrop_and_ipopt_reach_the_same_optimum(hold, tmp_path, monkeypatch):
+def test_fatrop_and_ipopt_reach_the_same_optimum(tmp_path, monkeypatch):
     monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
-    s = problems.single_ball(sample_time=0.05, hold=hold)
+    s = problems.single_ball(sample_time=0.05)
     a = plan_scenario(s, method="fatrop")
     b = plan_scenario(s, method="fast")
     assert a.status.ok and b.status.ok

@@ -106,8 +106,12 @@ class FatropBackend:
     """The ``fatrop`` method (:mod:`.fatrop`)."""
 
     name: str = "fatrop"
+    # hold = "command" is left to IPOPT: with RK4 the force is re-evaluated in every stage,
+    # and the eight-ball kernel's Hessian came out as 237 MB of C that gcc had not compiled
+    # after 11 minutes and 9 GB (measured); held forces make a 34 MB library
     capabilities: Capabilities = Capabilities(
-        _ALL, _INTEGRATORS, frozenset({"monopole"}), frozenset({"rolling", "point"}),
+        frozenset({"force"}), _INTEGRATORS, frozenset({"monopole"}),
+        frozenset({"rolling", "point"}),
         obstacles=False, free_time=False, warm_duals=False,
     )
 

@@ -12,10 +12,11 @@ stage form:
   (every pair; knot 0 is fixed) and, at the last knot, the disc goals;
 - the structure given explicitly (``structure_detection = "manual"``: nx, nu, ng per knot).
 
-``Phi`` is the point mass' step under the field: with ``hold = "force"`` the force
-``G(p_k)^T v_k`` (eq. 20) is held over the step, for which RK4 is exact
-(``p + h q + h^2/2 F/m_e``, ``q + h F/m_e``) and Euler explicit; with ``hold = "command"``
-RK4 (or Euler) of ``x' = f(x, G(x)^T v)``.
+``Phi`` is the point mass' step under the field with the force ``G(p_k)^T v_k`` (eq. 20)
+held over the step (``hold = "force"``), for which RK4 is exact (``p + h q + h^2/2 F/m_e``,
+``q + h F/m_e``) and Euler explicit. ``hold = "command"`` is left to the IPOPT methods: its
+RK4 stages re-evaluate the force, and the eight-ball kernel's Hessian grew to 237 MB of C
+that did not compile in 11 minutes (measured).
 
 **Derivatives are per-stage kernels** (value, Jacobian and Lagrangian Hessian of one stage,
 :func:`fieldplan.solvers.fast_nlp._make_kernel`), mapped over the horizon and summed into the global
@@ -73,7 +74,7 @@ class Shape:
     n_knots, n_objects, dim, n_actuators
         ``N, M, D, A``.
     hold, integrator
-        As in the scenario's plan settings.
+        As in the scenario's plan settings (``hold`` is ``"force"``).
     disc_goals
         Objects with a goal disc (their rows are path rows of the last knot).
     """
@@ -200,27 +201,11 @@ def _step(s: Shape, q: _Params, x: Any, v: Any) -> Any:
         blk = x[j * 2 * d : (j + 1) * 2 * d]
         pos = blk[0::2] * q.s_p
         vel = blk[1::2] * q.s_v
-        if s.hold == "force":
-            acc = _force(q, j, pos, v, a) / q.me[j]
-            if s.integrator == "rk4":  # exact for a held force
-                pos1, vel1 = pos + h * vel + h * h / 2 * acc, vel + h * acc
-            else:
-                pos1, vel1 = pos + h * vel, vel + h * acc
+        acc = _force(q, j, pos, v, a) / q.me[j]
+        if s.integrator == "rk4":  # exact for a held force
+            pos1, vel1 = pos + h * vel + h * h / 2 * acc, vel + h * acc
         else:
-
-            def rhs(pv: Any, j: int = j) -> Any:
-                return ca.vertcat(pv[d:], _force(q, j, pv[:d], v, a) / q.me[j])
-
-            y = ca.vertcat(pos, vel)
-            if s.integrator == "rk4":
-                k1 = rhs(y)
-                k2 = rhs(y + h / 2 * k1)
-                k3 = rhs(y + h / 2 * k2)
-                k4 = rhs(y + h * k3)
-                y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            else:
-                y = y + h * rhs(y)
-            pos1, vel1 = y[:d], y[d:]
+            pos1, vel1 = pos + h * vel, vel + h * acc
         for ax in range(d):
             out.append(pos1[ax] / q.s_p)
             out.append(vel1[ax] / q.s_v)
@@ -598,6 +583,8 @@ def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     The fast method's :class:`~fieldplan.solvers.transcription.Transcription` (same scaled
     variables, bounds, checks and unpacking) with FATROP's solve loop bound to it.
     """
+    if scenario.plan.hold != "force":
+        raise ValueError("the FATROP method holds the force over each step (hold = 'force')")
     t0 = time.perf_counter()
     tr = build_fast_problem(scenario, model)
     tr.method = "fatrop"
