@@ -452,6 +452,9 @@ def solver_options(s: Shape, scenario: Scenario, warm: bool) -> dict[str, Any]:
 #: Solvers set up in this process, by file: replans and sweeps of one shape reuse them.
 _LOADED: dict[str, ca.Function] = {}
 _LOADED_MAX = 4
+#: One solve at a time per library in a process: its guard (stop flag, deadline, last
+#: iterate) is the library's global state.
+_LIBRARY_LOCKS: dict[str, threading.Lock] = {}
 
 
 def load_solver(lib: CompiledLibrary, opts: dict[str, Any]) -> tuple[ca.Function, bool]:
@@ -654,11 +657,12 @@ def solve_fatrop(
         progress(Progress(it, obj, tr.violation(z), time.perf_counter() - start))
 
     args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": pv}
-    res = run_fatrop(
-        solver, guard, args, deadline=deadline,
-        on_iteration=on_iteration if progress is not None else None, should_stop=should_stop,
-        max_iter=scenario.plan.max_iter,
-    )
+    with _LIBRARY_LOCKS.setdefault(str(lib.path), threading.Lock()):
+        res = run_fatrop(
+            solver, guard, args, deadline=deadline,
+            on_iteration=on_iteration if progress is not None else None,
+            should_stop=should_stop, max_iter=scenario.plan.max_iter,
+        )
     fst = res.stats.get("fatrop", {}) if isinstance(res.stats.get("fatrop"), dict) else {}
     extra["fatrop_time"] = {
         "search_direction": float(fst.get("compute_sd_time", math.nan)),
