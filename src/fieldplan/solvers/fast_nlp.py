@@ -200,6 +200,25 @@ def _held_force_rows(
         labels.append(("force", j))
 
 
+def _stage_symbols(
+    scenario: Scenario, n_commands: int, free_time: bool
+) -> tuple[Any, Any, Any, list[Any], Any]:
+    """A stage's symbols ``x[n], x[n+1], v`` (``n_commands`` of them), the list of local
+    variables (with the horizon ``T`` when it is free) and the step ``h``."""
+    p = scenario.plan
+    nx = scenario.n_objects * 2 * scenario.dim
+    xk = ca.SX.sym("xk", nx)
+    xk1 = ca.SX.sym("xk1", nx)
+    vk = ca.SX.sym("vk", n_commands)
+    parts = [xk, xk1, vk]
+    h: Any = p.sample_time
+    if free_time:
+        t = ca.SX.sym("T")
+        parts.append(t)
+        h = t / (p.n_knots - 1)
+    return xk, xk1, vk, parts, h
+
+
 def _stage_kernel(
     scenario: Scenario, model: Model, scaling: Scaling, free_time: bool
 ) -> tuple[_Kernel, list[tuple[str, int]]]:
@@ -208,19 +227,10 @@ def _stage_kernel(
     Local variables ``w = [x[n] (scaled), x[n+1] (scaled), v[n], (T)]``.
     """
     p = scenario.plan
-    n, m, d, a = p.n_knots, scenario.n_objects, scenario.dim, model.actuators.count
-    nx = m * 2 * d
-    xk = ca.SX.sym("xk", nx)
-    xk1 = ca.SX.sym("xk1", nx)
-    vk = ca.SX.sym("vk", a)
-    parts = [xk, xk1, vk]
-    if free_time:
-        t = ca.SX.sym("T")
-        parts.append(t)
-        h: Any = t / (n - 1)
-    else:
-        h = p.sample_time
+    m, d = scenario.n_objects, scenario.dim
+    xk, xk1, vk, parts, h = _stage_symbols(scenario, model.actuators.count, free_time)
     xs = scaling.state_scale(d)
+    masses = model.effective_masses()
     rows: list[Any] = []
     labels: list[tuple[str, int]] = []
     for j in range(m):
@@ -229,7 +239,7 @@ def _stage_kernel(
         x1 = xk1[sl] * ca.DM(xs)
         body = model.bodies[j]
         if p.hold == "force":
-            me = float(model.effective_masses()[j])
+            me = float(masses[j])
             force = model.field.force_sym(j, x0[0::2], vk)
             _held_force_rows(p.integrator, x0, x1, h, me, force, scaling, j, rows, labels)
         else:
@@ -255,28 +265,19 @@ def _local_stage_kernel(
     monopole field; the rows are those of :func:`_stage_kernel`, in the same order.
     """
     p = scenario.plan
-    n, m, d = p.n_knots, scenario.n_objects, scenario.dim
+    m, d = scenario.n_objects, scenario.dim
     field_ = model.field
-    nx = m * 2 * d
-    xk = ca.SX.sym("xk", nx)
-    xk1 = ca.SX.sym("xk1", nx)
-    vk = ca.SX.sym("vk", m * coils)
+    xk, xk1, vk, parts, h = _stage_symbols(scenario, m * coils, free_time)
     q = ca.SX.sym("q", m * coils * d)
-    parts = [xk, xk1, vk]
-    if free_time:
-        t = ca.SX.sym("T")
-        parts.append(t)
-        h: Any = t / (n - 1)
-    else:
-        h = p.sample_time
     xs = scaling.state_scale(d)
+    masses = model.effective_masses()
     rows: list[Any] = []
     labels: list[tuple[str, int]] = []
     for j in range(m):
         sl = slice(j * 2 * d, (j + 1) * 2 * d)
         x0 = xk[sl] * ca.DM(xs)
         x1 = xk1[sl] * ca.DM(xs)
-        me = float(model.effective_masses()[j])
+        me = float(masses[j])
         pos = ca.reshape(q[j * coils * d : (j + 1) * coils * d], d, coils)  # (D, K)
         diff = pos - ca.repmat(x0[0::2], 1, coils)
         r2 = ca.sum1(diff * diff) + float(field_.b[j]) ** 2  # type: ignore[attr-defined]
