@@ -203,6 +203,22 @@ def test_blasfeo_falls_back_to_the_wheel_copy_and_says_so(tmp_path):
     assert "site-packages/casadi/libblasfeo.so.0" in out.stdout
 
 
+@needs_fatrop
+def test_the_planner_says_once_that_it_uses_the_wheel_copy(tmp_path):
+    """Choosing the backend loads BLASFEO quietly; the plan with progress still gets the
+    one line (and only one)."""
+    code = (
+        "from fieldplan import problems; from fieldplan.solve import plan_scenario\n"
+        "s = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05)\n"
+        "p = plan_scenario(s, quiet=False); print('SOLVER', p.solver.name)\n"
+    )
+    env = {**os.environ, "FIELDPLAN_BLASFEO": "wheel", "FIELDPLAN_CACHE": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "SOLVER fatrop/fatrop" in out.stdout
+    assert out.stderr.count("generic BLASFEO") == 1, out.stderr
+
+
 def test_tuned_blasfeo_is_the_one_in_use_where_it_was_built():
     from fieldplan.solvers import blasfeo
 

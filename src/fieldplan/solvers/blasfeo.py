@@ -53,6 +53,7 @@ class BlasfeoState:
 
 
 _STATE: BlasfeoState | None = None
+_SAID = False  # whether the one line about the wheel's copy was printed
 
 
 def build_record() -> dict[str, object]:
@@ -82,8 +83,25 @@ def ensure_loaded(quiet: bool = False) -> BlasfeoState:
         Do not print the one line that says the wheel's copy is used.
     """
     global _STATE
-    if _STATE is not None:
-        return _STATE
+    if _STATE is None:
+        _STATE = _decide()
+    _say(_STATE, quiet)
+    return _STATE
+
+
+def _say(state: BlasfeoState, quiet: bool) -> None:
+    """Print, once per process and only where asked, that the wheel's copy is used (a quiet
+    first call, e.g. while choosing a backend, must not swallow the line)."""
+    global _SAID
+    if state.tuned or quiet or _SAID:
+        return
+    _SAID = True
+    print(f"fieldplan: using CasADi's generic BLASFEO for FATROP ({state.note})",
+          file=sys.stderr)
+
+
+def _decide() -> BlasfeoState:
+    """Load the tuned library where it can be; what this process then uses."""
     record = build_record()
     note = ""
     if os.environ.get("FIELDPLAN_BLASFEO", "").lower() == "wheel":
@@ -99,13 +117,8 @@ def ensure_loaded(quiet: bool = False) -> BlasfeoState:
             note = f"cannot load {LIBRARY}: {exc}"
     if note:
         wheel = wheel_library()
-        _STATE = BlasfeoState(False, str(wheel or ""), "GENERIC", note)
-        if not quiet:
-            print(f"fieldplan: using CasADi's generic BLASFEO for FATROP ({note})",
-                  file=sys.stderr)
-    else:
-        _STATE = BlasfeoState(True, str(LIBRARY), str(record.get("target", "?")), "")
-    return _STATE
+        return BlasfeoState(False, str(wheel or ""), "GENERIC", note)
+    return BlasfeoState(True, str(LIBRARY), str(record.get("target", "?")), "")
 
 
 def _mapped() -> list[str]:
@@ -125,8 +138,9 @@ def in_use() -> list[str]:
 
 def reset_for_tests() -> None:
     """Forget what :func:`ensure_loaded` decided (the library itself stays loaded)."""
-    global _STATE
+    global _STATE, _SAID
     _STATE = None
+    _SAID = False
 
 
 __all__ = ["BlasfeoState", "LIBRARY", "build_record", "ensure_loaded", "in_use"]
