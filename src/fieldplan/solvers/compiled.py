@@ -142,8 +142,7 @@ def compiled_library(
     lib = folder / f"fatrop_{key}.so"
     if lib.exists():
         return CompiledLibrary(lib, key, False, 0.0, 0.0)
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if cc is None:
+    if shutil.which(os.environ.get("CC", "cc")) is None and shutil.which("gcc") is None:
         raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
     with open(folder / f"fatrop_{key}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -158,13 +157,7 @@ def compiled_library(
             if log is not None:
                 log(f"compiling the FATROP kernels for this problem shape ({key}) ...")
             out = Path(tmp) / lib.name
-            proc = subprocess.run(
-                [cc, opt_level(), "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling the FATROP kernels failed: {proc.stderr[-300:]}")
+            _compile(src, out)
             t2 = time.perf_counter()
             tmp_lib = folder / f".{lib.name}.{os.getpid()}"
             shutil.copyfile(out, tmp_lib)
@@ -172,4 +165,43 @@ def compiled_library(
     return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
 
 
-__all__ = ["CompiledLibrary", "cache_dir", "compiled_library", "shape_key"]
+def compiled_source(key: str, source: str) -> Path:
+    """A shared library compiled from the C ``source`` (cached under ``key``); for the
+    hand-written kernels that CasADi loads with ``external`` while it builds the graph that
+    calls them.
+
+    Raises
+    ------
+    RuntimeError
+        When no C compiler is found or compiling fails.
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    key = f"{key}{opt_level().replace('-', '_')}"
+    lib = folder / f"kernel_{key}.so"
+    if lib.exists():
+        return lib
+    with tempfile.TemporaryDirectory(prefix="fieldplan-kernels-") as tmp:
+        src = Path(tmp) / f"kernel_{key}.c"
+        src.write_text(source)
+        _compile(src, Path(tmp) / lib.name)
+        tmp_lib = folder / f".{lib.name}.{os.getpid()}"
+        shutil.copyfile(Path(tmp) / lib.name, tmp_lib)
+        os.replace(tmp_lib, lib)
+    return lib
+
+
+def _compile(src: Path, out: Path) -> None:
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
+    proc = subprocess.run(
+        [cc, opt_level(), "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling the FATROP kernels failed: {proc.stderr[-300:]}")
+
+
+__all__ = ["CompiledLibrary", "cache_dir", "compiled_library", "compiled_source", "shape_key"]

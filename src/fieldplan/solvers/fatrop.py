@@ -52,14 +52,15 @@ from ..model import Model
 from ..notation import pair_indices
 from ..progress import Progress
 from ..scenario import Scenario
-from . import blasfeo
-from .compiled import CompiledLibrary, compiled_library, shape_key
+from . import blasfeo, stage_c
+from .assembly import apply_shared, assemble
+from .compiled import CompiledLibrary, compiled_library, compiled_source, shape_key
 from .fast_ipopt import initial_point, solve_fast
-from .fast_nlp import _apply, _gather, _Kernel, _make_kernel, _scatter_matrix, build_fast_problem
+from .fast_nlp import _gather, _Kernel, _make_kernel, build_fast_problem
 from .transcription import Scaling, Transcription
 
 #: Version of the formulation: part of the compile-cache key.
-FORMULATION = 1
+FORMULATION = 3
 
 
 # ----------------------------------------------------------------- parameters
@@ -315,69 +316,108 @@ class StageLayout:
         return out
 
 
-def _nlp_functions(s: Shape) -> list[ca.Function]:
+def _stage_library(s: Shape) -> Path:
+    """The C stage kernel of a shape compiled on its own (cached), for ``ca.external``."""
+    return compiled_source(f"{s.key()}_stage", stage_c.source(s))
+
+
+def c_stage_kernel(s: Shape) -> _Kernel:
+    """The stage kernel written out in C (:mod:`fieldplan.solvers.stage_c`), compiled (or
+    taken from the compile cache) and loaded as CasADi external functions."""
+    path = _stage_library(s)
+    value, jac, hess = (ca.external(name, str(path)) for name in stage_c.NAMES[:3])
+    pat = stage_c.pattern(s)
+    return _Kernel(value, jac, hess, s.nx, pat.jac_rows, pat.jac_cols, pat.hess_rows,
+                   pat.hess_cols)
+
+
+def _sx_vjp(value: ca.Function, wrt: int) -> ca.Function:
+    """``lam^T d value / d (input wrt)`` of an SX kernel ``value(w, q)``, as ``(w, lam, q)``."""
+    ws, qs = value.sx_in()
+    ls = ca.SX.sym("lam", value.nnz_out(0))
+    name = f"{value.name()}_{'vjp' if wrt == 0 else 'gp'}"
+    return ca.Function(name, [ws, ls, qs], [ca.jtimes(value(ws, qs), [ws, qs][wrt], ls, True)])
+
+
+def _nlp_functions(s: Shape, c_stage: bool = True) -> list[ca.Function]:
     """The functions CasADi's FATROP interface evaluates, with the names and inputs it
-    expects, assembled from the per-stage kernels."""
+    expects, assembled from the per-stage kernels by gathers
+    (:func:`fieldplan.solvers.assembly.assemble`). ``c_stage``: the stage kernel in C,
+    whose source the caller appends to the generated code; else CasADi's SX kernel."""
     lay = StageLayout.of(s)
-    n, nx = s.n_knots, s.nx
-    stage_k, coll_k, goal_k = _kernels(s)
+    n, nx, na = s.n_knots, s.nx, s.n_actuators
+    stage_sx, coll_k, goal_k = _kernels(s)
+    if c_stage:
+        stage_k = c_stage_kernel(s)
+        stage_vjp = ca.external(stage_c.NAMES[3], str(_stage_library(s)))
+    else:
+        stage_k, stage_vjp = stage_sx, _sx_vjp(stage_sx.value, 0)
     w = ca.MX.sym("x", lay.n_w)
     p = ca.MX.sym("p", s.n_params)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", lay.n_g)
     starts = lay.row_starts()
     st = np.arange(n - 1)
-    groups: list[tuple[_Kernel, np.ndarray, np.ndarray]] = [
-        (stage_k, st[:, None] * (nx + s.n_actuators) + np.arange(2 * nx + s.n_actuators),
-         starts[:-1]),
+    # (kernel, its SX value (for d/dp), its lam^T J, variables (count, local), first rows)
+    groups: list[tuple[_Kernel, ca.Function, ca.Function, np.ndarray, np.ndarray]] = [
+        (stage_k, stage_sx.value, stage_vjp,
+         st[:, None] * (nx + na) + np.arange(2 * nx + na), starts[:-1]),
     ]
     if coll_k is not None:
         knots = np.arange(1, n)
         offs = starts[1:] + np.where(knots < n - 1, nx, 0)
-        groups.append((coll_k, lay.x_index(knots), offs))
+        groups.append((coll_k, coll_k.value, _sx_vjp(coll_k.value, 0), lay.x_index(knots),
+                       offs))
     if goal_k is not None:
-        groups.append((goal_k, lay.x_index(np.array([n - 1])),
-                       np.array([starts[n - 1] + s.n_pairs])))
+        groups.append((goal_k, goal_k.value, _sx_vjp(goal_k.value, 0),
+                       lay.x_index(np.array([n - 1])), np.array([starts[n - 1] + s.n_pairs])))
     g_parts, g_rows, gp_parts = [], [], []
-    jv, jr, jc, hv, hr, hc = [], [], [], [], [], []
-    for k, var_index, row0 in groups:
+    jv, jr, jc, gv, gr, hv, hr, hc, hsrc = [], [], [], [], [], [], [], [], []
+    n_j = n_h = n_v = 0
+    for k, sx_value, vjp, var_index, row0 in groups:
         count = var_index.shape[0]
         wk = _gather(w, var_index)
-        g_parts.append(ca.vec(_apply(k.value, count, [wk, p])))
         rows_local = row0[:, None] + np.arange(k.n_rows)[None, :]
+        lam = _gather(lam_g, rows_local)
+        g_parts.append(ca.vec(apply_shared(k.value, count, [wk, p], 1)))
         g_rows.append(rows_local.ravel())
         # d(lam^T g)/dp, for the interface's nlp_grad (the multipliers of p)
-        ws, qs = k.value.sx_in()
-        ls = ca.SX.sym("lam", k.n_rows)
-        vjp = ca.Function(f"{k.value.name()}_gp", [ws, ls, qs],
-                          [ca.jtimes(k.value(ws, qs), qs, ls, True)])
-        gp_parts.append(ca.sum2(_apply(vjp, count, [wk, _gather(lam_g, rows_local), p])))
-        jv.append(ca.vec(_apply(k.jac, count, [wk, p])))
+        gp = _sx_vjp(sx_value, 1)
+        gp_parts.append(ca.sum2(apply_shared(gp, count, [wk, lam, p], 2)))
+        # Jacobian entries, application by application (column c of the map's output)
+        jv.append(ca.vec(apply_shared(k.jac, count, [wk, p], 1)))
         jr.append((row0[:, None] + k.jac_rows[None, :]).ravel())
         jc.append(var_index[:, k.jac_cols].ravel())
+        n_j += count * len(k.jac_rows)
+        # lam^T J of each application, summed into the Lagrangian's gradient
+        gv.append(ca.vec(apply_shared(vjp, count, [wk, lam, p], 2)))
+        gr.append(var_index.ravel())
+        n_v += var_index.size
         if len(k.hess_rows):
-            lam = _gather(lam_g, rows_local)
-            vals = ca.vec(_apply(k.hess, count, [wk, lam, p]))
+            hv.append(ca.vec(apply_shared(k.hess, count, [wk, lam, p], 2)))
             a_, b_ = var_index[:, k.hess_rows].ravel(), var_index[:, k.hess_cols].ravel()
-            off = np.flatnonzero(a_ != b_)
-            # the interface wants the whole symmetric matrix: each off-diagonal entry twice
-            hv.append(ca.vertcat(vals, vals[off.tolist()]))
-            hr.append(np.concatenate([a_, b_[off]]))
-            hc.append(np.concatenate([b_, a_[off]]))
+            src = n_h + np.arange(len(a_))
+            off = a_ != b_  # the interface wants the whole symmetric matrix
+            hr += [a_, b_[off]]
+            hc += [b_, a_[off]]
+            hsrc += [src, src[off]]
+            n_h += len(a_)
     order = np.argsort(np.concatenate(g_rows), kind="stable")
     g = ca.vertcat(*g_parts)[order.tolist()]
     vi = lay.v_index(st).ravel()
     f = ca.sumsqr(w[vi.tolist()])
     grad_f = ca.MX.zeros(lay.n_w)
     grad_f[vi.tolist()] = 2 * w[vi.tolist()]
-    jsp, js = _scatter_matrix(lay.n_g, lay.n_w, np.concatenate(jr), np.concatenate(jc))
-    jac = ca.MX(jsp, ca.mtimes(js, ca.vertcat(*jv)))
-    hv.append(ca.repmat(2 * lam_f, len(vi), 1))
+    cat = np.concatenate
+    jac = assemble(lay.n_g, lay.n_w, cat(jr), cat(jc), np.arange(n_j), ca.vertcat(*jv))
+    hv.append(2 * lam_f)  # the cost's Hessian: 2 lam_f on every command
     hr.append(vi)
     hc.append(vi)
-    hsp, hs = _scatter_matrix(lay.n_w, lay.n_w, np.concatenate(hr), np.concatenate(hc))
-    hess = ca.MX(hsp, ca.mtimes(hs, ca.vertcat(*hv)))
-    grad_l = lam_f * grad_f + ca.mtimes(jac.T, lam_g)
+    hsrc.append(np.full(len(vi), n_h))
+    hess = assemble(lay.n_w, lay.n_w, cat(hr), cat(hc), cat(hsrc), ca.vertcat(*hv))
+    lam_jac = assemble(lay.n_w, 1, cat(gr), np.zeros(n_v, dtype=np.int64), np.arange(n_v),
+                       ca.vertcat(*gv))
+    grad_l = lam_f * grad_f + ca.densify(lam_jac)
     grad_p = sum(gp_parts[1:], gp_parts[0])
     xp = [w, p]
     lag_in = [w, p, lam_f, lam_g]
@@ -401,6 +441,8 @@ def _generate(s: Shape) -> Callable[[Path], None]:
         for fn in _nlp_functions(s):
             cg.add(fn)
         cg.generate(str(path.parent) + "/")
+        with open(path, "a") as out:  # the definitions of the C stage kernel it calls
+            out.write(stage_c.source(s, header=False))
 
     return write
 
