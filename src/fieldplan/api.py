@@ -332,6 +332,10 @@ class PlanOptions:
         same grid and horizon with its multipliers) instead of the initializer.
     retry
         Retry a failed solve with other strategies (:mod:`fieldplan.recovery`).
+    starts
+        ``2``: solve from a second start (the paths bent the other way) on the second core
+        beside the first and keep the cheaper plan that passes the checker
+        (:mod:`fieldplan.starts`; FATROP method, two or more objects in 2D).
     strict
         Raise :class:`~fieldplan.errors.NotSolvedError` when the solve does not end solved;
         ``False`` returns the best iterate, marked with its status.
@@ -355,6 +359,7 @@ class PlanOptions:
     tolerance: float | None = None
     warm: Plan | None = None
     retry: bool = True
+    starts: int = 1
     strict: bool = True
     progress: bool | Callable[[Progress], None] = True
     log: bool | Callable[[str], None] = True
@@ -462,6 +467,8 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
     from .solve import make_guess
 
     say = _logger(opts.log)
+    if opts.starts not in (1, 2):
+        raise InputError("fieldplan.plan", "starts", f"must be 1 or 2, not {opts.starts!r}")
     p = scenario.plan
     model = build_model(scenario)
     warm_from = warm_label or "an earlier plan"
@@ -502,6 +509,7 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
             progress=progress,
             should_stop=opts.should_stop or stop,
             log=say,
+            starts=opts.starts,
         )
     done = getattr(progress, "close", None)
     if done is not None:

@@ -26,7 +26,8 @@ from .model import build_model
 from .plan import Plan, SolverStats, Status
 from .progress import Progress
 from .scenario import Scenario
-from .solve import plan_scenario
+from .solve import make_guess, plan_scenario
+from .starts import plan_two_starts, second_start_refused
 
 
 def _attempt_record(name: str, plan: Plan) -> dict[str, Any]:
@@ -56,14 +57,30 @@ def plan_with_recovery(
     progress: Callable[[Progress], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     log: Callable[[str], None] | None = None,
+    starts: int = 1,
 ) -> Plan:
-    """Plan, and on failure retry with the strategies of the module docstring."""
+    """Plan, and on failure retry with the strategies of the module docstring; ``starts =
+    2`` solves the first attempt from a second start beside the first
+    (:mod:`fieldplan.starts`)."""
     say = log or (lambda _msg: None)
     attempts: list[dict[str, Any]] = []
     limit = scenario.plan.time_limit
     deadline = None if limit is None else time.monotonic() + limit
-    plan = plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop,
-                         deadline=deadline)
+
+    def first_attempt() -> Plan:
+        return plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop,
+                             deadline=deadline)
+
+    refused = second_start_refused(scenario) if starts > 1 else None
+    if starts > 1 and refused is None:
+        if guess is None:
+            guess = make_guess(scenario, build_model(scenario))
+        plan = plan_two_starts(scenario, first_attempt, guess, should_stop=should_stop,
+                               deadline=deadline, log=say)
+    else:
+        if refused is not None:
+            say(f"one start only: {refused}")
+        plan = first_attempt()
     first_name = f"as configured ({plan.init})"
     attempts.append(_attempt_record(first_name, plan))
     best = plan

@@ -52,6 +52,11 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--no-retry", action="store_true", help="do not retry a failed solve with other strategies"
     )
+    p.add_argument(
+        "--starts", type=int, choices=(1, 2), default=1,
+        help="2: solve from a second start (paths bent the other way) on the second core "
+        "beside the first and keep the cheaper checked plan (FATROP method)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no solver progress")
     p.set_defaults(func=cmd_plan)
 
@@ -100,6 +105,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         max_iter=args.max_iter,
         time_limit=args.time_limit,
         retry=not args.no_retry,
+        starts=args.starts,
         strict=False,
         progress=not args.quiet,
         log=_err,

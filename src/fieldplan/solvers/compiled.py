@@ -165,6 +165,21 @@ def compiled_library(
     return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
 
 
+def slot_copy(lib: CompiledLibrary, slot: int) -> CompiledLibrary:
+    """``lib`` under another file name (``slot`` > 0), so that a second solve can run beside
+    the first in one process: a library's stop flag and last iterate are its global state,
+    and loading another file gives another copy of them."""
+    if slot <= 0:
+        return lib
+    path = lib.path.with_name(f"{lib.path.stem}_s{slot}{lib.path.suffix}")
+    if not path.exists():
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        shutil.copyfile(lib.path, tmp)
+        os.replace(tmp, path)
+    return CompiledLibrary(path, f"{lib.key}_s{slot}", lib.compiled, lib.generate_time,
+                           lib.compile_time)
+
+
 def compiled_source(key: str, source: str) -> Path:
     """A shared library compiled from the C ``source`` (cached under ``key``); for the
     hand-written kernels that CasADi loads with ``external`` while it builds the graph that
@@ -204,4 +219,6 @@ def _compile(src: Path, out: Path) -> None:
         raise RuntimeError(f"compiling the FATROP kernels failed: {proc.stderr[-300:]}")
 
 
-__all__ = ["CompiledLibrary", "cache_dir", "compiled_library", "compiled_source", "shape_key"]
+__all__ = [
+    "CompiledLibrary", "cache_dir", "compiled_library", "compiled_source", "shape_key", "slot_copy",
+]

@@ -54,7 +54,13 @@ from ..progress import Progress
 from ..scenario import Scenario
 from . import blasfeo, stage_c
 from .assembly import apply_shared, assemble
-from .compiled import CompiledLibrary, compiled_library, compiled_source, shape_key
+from .compiled import (
+    CompiledLibrary,
+    compiled_library,
+    compiled_source,
+    shape_key,
+    slot_copy,
+)
 from .fast_ipopt import initial_point, solve_fast
 from .fast_nlp import _gather, _Kernel, _make_kernel, build_fast_problem
 from .transcription import Scaling, Transcription
@@ -670,7 +676,7 @@ def solve_fatrop(
 
             print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
 
-    lib = compiled_nlp(shape, log)
+    lib = slot_copy(compiled_nlp(shape, log), int(tr.options.get("_slot", 0)))
     extra["compile_time"] = lib.compile_time + lib.generate_time
     extra["compiled"] = lib.compiled
     extra["kernel_cache"] = str(lib.path)
@@ -720,8 +726,10 @@ def solve_fatrop(
         # warm start (its option warm_start_init_point is refused), so a warm start from
         # this plan is primal only
         extra["_duals"] = {"method": "fatrop", "x": res.lam_w[inverse], "g": res.lam_g}
-    if status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
-                      "Maximum_Iterations_Exceeded"):  # the limits are the user's: kept
+    if tr.options.get("_no_fallback"):  # a second start beside another solve: no IPOPT
+        pass
+    elif status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
+                        "Maximum_Iterations_Exceeded"):  # the limits are the user's: kept
         # FATROP failed: IPOPT (the fast method) from the same warm start, logged
         log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
         extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
