@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import replace
@@ -70,7 +71,7 @@ def settings_for(config: str, args: argparse.Namespace) -> TrackSettings:
             base,
             replan=ReplanSettings(
                 args.period, horizon=args.horizon, latency=args.latency, step=args.step,
-                iterations=args.iterations,
+                iterations=args.iterations, backend=args.backend, knots=args.knots,
             ),
         )
     if config == "feedforward":
@@ -215,6 +216,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--latency", default="measured")
     p.add_argument("--step", choices=("full", "rti"), default="full")
     p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--backend", choices=("fatrop", "ipopt"), default="fatrop")
+    p.add_argument("--knots", type=int, default=41)
     p.add_argument("--disturb", action="append", default=[])
     p.add_argument("--configs", default="replan,feedback,feedforward")
     p.add_argument("--workers", type=int, default=1)
@@ -254,6 +257,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
                                  progress=progress)
         runs = [o.run for o in outcomes if o.run is not None]
         rows.append(summarize(config, runs, time.perf_counter() - t0))
+        rows[-1]["load_average"] = [round(x, 2) for x in os.getloadavg()]
+        print(f"{config}: load average {rows[-1]['load_average']}", file=sys.stderr, flush=True)
     text = table(rows)
     print(text)
     out = Path(args.out)

@@ -49,6 +49,10 @@ if TYPE_CHECKING:  # the initializers are the solver's side: imported when a rep
 
 #: Steps a replanner can take per replan.
 STEPS = ("full", "rti")
+#: Solver backends of a replan: FATROP on a fixed coarse grid
+#: (:class:`~fieldplan.tracking.fatrop_replan.FatropReplanner`), or IPOPT through the planner
+#: (:class:`WarmReplanner`).
+BACKENDS = ("fatrop", "ipopt")
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,13 @@ class ReplanSettings:
         Largest constraint violation (the NLP's scaling) of an accepted ``"rti"`` iterate.
     min_horizon
         No replan when less than this is left of the plan (shrinking horizon), s.
+    backend
+        ``"fatrop"`` (default): FATROP on ``knots`` knots, the step stretched to the time left
+        (:mod:`fieldplan.tracking.fatrop_replan`); where it does not apply (a receding
+        horizon, another integrator or field, obstacles) the IPOPT replanner is used.
+        ``"ipopt"``: :class:`WarmReplanner` on the plan's own grid.
+    knots
+        Knots of the FATROP replan grid.
     """
 
     period: float
@@ -89,6 +100,8 @@ class ReplanSettings:
     max_iter: int = 200
     accept_violation: float = 1e-6
     min_horizon: float = 0.1
+    backend: str = "fatrop"
+    knots: int = 41
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -100,6 +113,11 @@ class ReplanSettings:
         parse_latency(self.latency)
         if self.step not in STEPS:
             raise ValueError(f"replan step must be one of {', '.join(STEPS)}, not {self.step!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"replan backend must be one of {', '.join(BACKENDS)}, not "
+                             f"{self.backend!r}")
+        if isinstance(self.knots, bool) or not isinstance(self.knots, int) or self.knots < 3:
+            raise ValueError(f"replan knots must be a whole number >= 3, got {self.knots!r}")
         for name in ("iterations", "max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -380,8 +398,16 @@ class WarmReplanner:
         return ReplanResult(None, seconds, iters, plan.status.describe(), viol)
 
 
-def make_replanner(settings: ReplanSettings) -> Replanner:
-    """The replanner for ``settings`` (today always :class:`WarmReplanner`)."""
+def make_replanner(settings: ReplanSettings, scenario: Scenario | None = None) -> Replanner:
+    """The replanner for ``settings``: with ``backend = "fatrop"`` a
+    :class:`~fieldplan.tracking.fatrop_replan.FatropReplanner` where it handles
+    ``scenario`` (and ``settings.horizon``), else :class:`WarmReplanner`."""
+    if settings.backend == "fatrop" and scenario is not None:
+        from .fatrop_replan import FatropReplanner, refuses
+
+        if refuses(scenario, settings.horizon) is None:
+            return FatropReplanner(settings.knots, settings.step, settings.iterations,
+                                   settings.max_iter)
     return WarmReplanner.from_settings(settings)
 
 
@@ -459,6 +485,11 @@ class ReplanSchedule:
         self.events: list[dict[str, Any]] = []
         self.in_force: list[dict[str, Any]] = [{"plan": 0, "from": 0.0, "until": None}]
         self.applied = 0
+        #: seconds the replanner's set-up took before the run (compiling or loading)
+        self.setup_seconds = 0.0
+        prepare = getattr(replanner, "prepare", None)
+        if prepare is not None:  # compile / set up before the run, not inside a replan
+            self.setup_seconds = float(prepare(scenario))
 
     def horizon_at(self, k: int) -> int | None:
         """Samples to plan over from step ``k``, or ``None`` for no replan now."""

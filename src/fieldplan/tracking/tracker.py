@@ -451,7 +451,7 @@ def track(
     if settings.replan is not None:
         schedule = ReplanSchedule(
             settings.replan,
-            replanner or make_replanner(settings.replan),
+            replanner or make_replanner(settings.replan, tracker.scenario),
             tracker.scenario,
             plan,
             len(plan.times) + int(round(settings.settle / plan.sample_time)),

@@ -1,0 +1,530 @@
+"""Replanning with FATROP on a fixed coarse grid: one compiled library for every replan.
+
+:class:`FatropReplanner` solves the shrinking-horizon replan of
+:mod:`fieldplan.tracking.replan` (start = the estimate, the scenario's goals, bounds,
+margin and command bounds, the plan's final time) on a grid of a fixed number of knots
+``K`` (``ReplanSettings.knots``) whose step stretches with the time left,
+``h_r = (time left) / (K - 1)``. FATROP's compiled kernels are cached by problem *shape*
+(sizes, ``N``, model, hold; :mod:`fieldplan.solvers.fatrop`) and take the step, the start
+and the goals as parameters and bounds, so one library serves every replan of a run: it is
+compiled (or loaded) and FATROP is set up once, before the run (:meth:`FatropReplanner.
+prepare`), and a replan only fills arrays and calls the solver.
+
+A replan:
+
+1. the warm start: the plan in force from now on, evaluated at the coarse knots (its force
+   is held over each of its steps, so between its knots the motion is the exact parabola)
+   with the estimate as knot 0, the command of each coarse step the plan's at the step's
+   middle; primal only (CasADi's FATROP interface takes no multipliers);
+2. FATROP from there (``MU_WARM``), stopped at the time budget by the library's deadline
+   guard; ``step = "full"`` runs to convergence (``max_iter``), ``step = "rti"`` at most
+   ``iterations`` iterations;
+3. the check (:func:`check_coarse`): the coarse plan's dynamics defect, start, goals,
+   workspace and command bounds, clearance with the margin at the knots and no contact
+   between them, with :func:`fieldplan.verify.tolerances`; a converged solve or a last
+   iterate (``"rti"``, or a solve stopped by the deadline) that passes is used, anything
+   else is refused and the old plan stays in force;
+4. the coarse plan resampled on the tracker's sample time (:func:`resample`): held forces
+   make the states between coarse knots exact parabolas, the force and command of each
+   fine step are those of the coarse step it starts in.
+
+Receding horizons (``ReplanSettings.horizon``), other integrators, holds, fields, bodies or
+obstacles are not handled here (:func:`refuses` says why); the tracker then uses the IPOPT
+replanner (:class:`~fieldplan.tracking.replan.WarmReplanner`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..model import Model, build_model
+from ..notation import pair_indices
+from ..plan import Plan, SolverStats, Status
+from ..scenario import Scenario
+from ..verify import tolerances
+from .replan import ReplanRequest, ReplanResult, knot_of
+
+#: Knots of the replan grid by default.
+DEFAULT_KNOTS = 41
+#: Sub-steps per coarse step of the check between knots.
+SUBSTEPS = 10
+#: Wall time kept back from the budget for the check and the resampling after the solve, s.
+MARGIN = 0.004
+#: Goal tolerances of a real-time iterate (not converged) on its rollout: position, m, and
+#: velocity, m/s (the issue's target is every ball within 2 mm of its goal 0.5 s after the
+#: end; the tracker holds the final reference over that time).
+ACCEPT_GOAL = 5e-4
+ACCEPT_GOAL_VELOCITY = 5e-3
+
+
+def refuses(scenario: Scenario, horizon: float | None) -> str | None:
+    """Why :class:`FatropReplanner` cannot replan ``scenario`` (``None`` when it can)."""
+    from ..solvers import FatropBackend
+
+    if horizon is not None:
+        return "a receding horizon"
+    backend = FatropBackend()
+    why = backend.capabilities.refuses(scenario) or backend.unavailable()
+    if why is None and scenario.plan.integrator != "rk4":
+        why = f"integrator = {scenario.plan.integrator!r}"
+    if why is None and scenario.plan.free_time:
+        why = "a free final time"
+    return why
+
+
+@dataclass(frozen=True)
+class CoarsePlan:
+    """One replan on the coarse grid.
+
+    Attributes
+    ----------
+    states
+        ``(K, M, 2D)``.
+    commands
+        ``(K-1, A)``.
+    forces
+        ``(K-1, M, D)`` the field's force at each knot under its command (held).
+    step
+        ``h_r``, s.
+    """
+
+    states: np.ndarray
+    commands: np.ndarray
+    forces: np.ndarray
+    step: float
+
+
+def parabola(states: np.ndarray, acc: np.ndarray, h: float, tau: np.ndarray) -> np.ndarray:
+    """States at times ``tau`` (from knot 0) of a motion whose acceleration ``acc (K-1, M,
+    D)`` is held over each step of ``h`` between the knots ``states (K, M, 2D)`` (past the
+    last knot: at rest there)."""
+    k_last = len(states) - 1
+    k = np.clip(np.floor(tau / h + 1e-9).astype(int), 0, k_last - 1)
+    dt = (tau - k * h)[:, None, None]
+    x0 = states[k]
+    a = acc[k]
+    out = np.empty((len(tau),) + states.shape[1:])
+    out[..., 0::2] = x0[..., 0::2] + dt * x0[..., 1::2] + 0.5 * dt * dt * a
+    out[..., 1::2] = x0[..., 1::2] + dt * a
+    past = tau > k_last * h + 1e-9
+    if np.any(past):
+        out[past] = states[-1]
+        out[past, :, 1::2] = 0.0
+    return out
+
+
+def rollout(coarse: CoarsePlan, model: Model) -> CoarsePlan:
+    """The coarse plan's held forces integrated (exactly) from its knot 0: a dynamically
+    consistent plan whatever the iterate's defects (the same plan for a converged one, up to
+    its defects)."""
+    me = model.effective_masses()[None, :, None]
+    acc = coarse.forces / me
+    h = coarse.step
+    x = np.array(coarse.states, dtype=float)
+    for k in range(len(acc)):
+        p, v = x[k, :, 0::2], x[k, :, 1::2]
+        x[k + 1, :, 0::2] = p + h * v + 0.5 * h * h * acc[k]
+        x[k + 1, :, 1::2] = v + h * acc[k]
+    return CoarsePlan(x, coarse.commands, coarse.forces, h)
+
+
+def check_coarse(
+    coarse: CoarsePlan,
+    start: np.ndarray,
+    scenario: Scenario,
+    model: Model,
+    tol: dict[str, float] | None = None,
+    goal: tuple[float, float] | None = None,
+) -> tuple[bool, str, float]:
+    """Whether a coarse plan satisfies the replan's constraints: ``(ok, what fails,
+    largest violation in m)``. The checks and tolerances of :func:`fieldplan.verify.
+    verify_plan` (:func:`~fieldplan.verify.tolerances`), vectorized: dynamics defect
+    (held force, exact), initial state, goals (point or disc, goal velocity), workspace and
+    command bounds, clearance with the margin at the knots, no contact between them.
+    ``goal`` replaces the goal's position and velocity tolerances (m, m/s)."""
+    tol = tol or tolerances(scenario)
+    x, v, h = coarse.states, coarse.commands, coarse.step
+    me = model.effective_masses()[None, :, None]
+    acc = coarse.forces / me
+    pos, vel = x[..., 0::2], x[..., 1::2]
+    nxt_p = pos[:-1] + h * vel[:-1] + 0.5 * h * h * acc
+    nxt_v = vel[:-1] + h * acc
+    worst: list[tuple[float, float, str]] = []  # (value, tolerance, name)
+    worst.append((float(np.max(np.abs(nxt_p - pos[1:]))), tol["position"], "dynamics (position)"))
+    worst.append((float(np.max(np.abs(nxt_v - vel[1:]))), tol["velocity"], "dynamics (velocity)"))
+    worst.append((float(np.max(np.abs(x[0] - start))), tol["position"], "initial state"))
+    lo, hi = scenario.center_bounds()
+    wv = float(max(np.max(lo[None] - pos), np.max(pos - hi[None]), 0.0))
+    worst.append((wv, tol["position"], "workspace bounds"))
+    cl, cu = scenario.platform.command_bounds
+    worst.append((float(max(np.max(cl - v), np.max(v - cu), 0.0)), tol["command"],
+                  "command bounds"))
+    goal_excess, goal_vel = 0.0, 0.0
+    for j, o in enumerate(scenario.objects):
+        dist = float(np.linalg.norm(pos[-1, j] - np.asarray(o.goal)))
+        goal_excess = max(goal_excess, dist - o.goal_tolerance)
+        goal_vel = max(goal_vel, float(np.max(np.abs(vel[-1, j] - np.asarray(o.goal_velocity)))))
+    gp, gv = goal if goal is not None else (tol["position"], tol["velocity"])
+    worst.append((max(goal_excess, 0.0), gp, "goal position"))
+    worst.append((goal_vel, gv, "goal velocity"))
+    m = scenario.n_objects
+    if m > 1:
+        pairs = np.array(pair_indices(m))
+        r = scenario.radii()
+        need = r[pairs[:, 0]] + r[pairs[:, 1]]
+        gap = np.linalg.norm(pos[:, pairs[:, 0]] - pos[:, pairs[:, 1]], axis=2)
+        margin = scenario.plan.safety_margin
+        worst.append((float(max(np.max(need + margin - gap), 0.0)), tol["clearance"],
+                      "clearance at knots"))
+        tau = np.linspace(0.0, h * (len(x) - 1), (len(x) - 1) * SUBSTEPS + 1)
+        fine = parabola(x, acc, h, tau)[..., 0::2]
+        gap_f = np.linalg.norm(fine[:, pairs[:, 0]] - fine[:, pairs[:, 1]], axis=2)
+        worst.append((float(max(np.max(need - gap_f), 0.0)), tol["clearance"],
+                       "contact between knots"))
+    bad = [(val, name) for val, t, name in worst if not val <= t]
+    largest = max(val for val, _, name in worst if name not in ("command bounds",))
+    if bad:
+        val, name = max(bad)
+        return False, f"{name} violated by {val:.2g}", largest
+    return True, "", largest
+
+
+def resample(coarse: CoarsePlan, model: Model, sample_time: float, n: int) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray]:
+    """``(states (n, M, 2D), forces (n-1, M, D), commands (n-1, A))`` of a coarse plan on
+    the grid of ``sample_time``: the states on the held-force parabolas, the force and
+    command of each fine step those of the coarse step it starts in."""
+    tau = np.arange(n) * sample_time
+    me = model.effective_masses()[None, :, None]
+    states = parabola(coarse.states, coarse.forces / me, coarse.step, tau)
+    k = np.clip(np.floor(tau[:-1] / coarse.step + 1e-9).astype(int), 0, len(coarse.commands) - 1)
+    return states, coarse.forces[k], coarse.commands[k]
+
+
+class FatropReplanner:
+    """Shrinking-horizon replans with FATROP on ``knots`` knots (see the module docstring).
+
+    Parameters
+    ----------
+    knots
+        ``K``, knots of the replan grid (one compiled library per ``K`` and problem size).
+    step
+        ``"full"`` (to convergence within the budget) or ``"rti"`` (at most ``iterations``
+        FATROP iterations, the last iterate used when it passes the check).
+    iterations
+        Iterations of an ``"rti"`` step.
+    max_iter
+        Iteration limit of a ``"full"`` step.
+    tolerance
+        FATROP's convergence tolerance (``tol``) of a replan.
+    mu_init
+        FATROP's initial barrier parameter (default: the planner's warm start, ``MU_WARM``).
+    """
+
+    def __init__(
+        self,
+        knots: int = DEFAULT_KNOTS,
+        step: str = "full",
+        iterations: int = 3,
+        max_iter: int = 100,
+        tolerance: float = 1e-6,
+        mu_init: float | None = None,
+    ) -> None:
+        if knots < 3:
+            raise ValueError(f"replan knots must be at least 3, got {knots}")
+        if step not in ("full", "rti"):
+            raise ValueError(f"unknown replan step {step!r}")
+        self.knots = knots
+        self.step = step
+        self.iterations = iterations
+        self.max_iter = max_iter
+        self.tolerance = tolerance
+        self.mu_init = mu_init
+        self.name = f"fatrop-{knots}/{step}"
+        self._ready: dict[str, Any] | None = None
+        #: The last replan's coarse plan (or None), for inspection and tests.
+        self.last: CoarsePlan | None = None
+        #: (run time of its knot 0, the plan in force then, the last iterate)
+        self._carry: tuple[float, Plan, CoarsePlan] | None = None
+
+    # ------------------------------------------------------------------ set-up
+
+    def prepare(self, scenario: Scenario, log: Any = None) -> float:
+        """Compile (or load) the library and set FATROP up for ``scenario``'s replans;
+        returns the seconds it took. Called once before the run; a replan calls it itself
+        when it was not."""
+        from ..solvers import blasfeo
+        from ..solvers.fatrop import (
+            Shape,
+            StageLayout,
+            _Guard,
+            compiled_nlp,
+            load_solver,
+            parameters,
+            solver_options,
+        )
+        from ..solvers.transcription import default_scaling
+
+        t0 = time.perf_counter()
+        why = refuses(scenario, None)
+        if why is not None:
+            raise ValueError(f"the FATROP replanner does not handle {why}")
+        blasfeo.ensure_loaded(quiet=True)
+        model = build_model(scenario)
+        base = Shape.of(scenario, model)
+        shape = replace(base, n_knots=self.knots)
+        limit = self.iterations if self.step == "rti" else self.max_iter
+        sc = scenario.with_plan(max_iter=limit, tolerance=self.tolerance)
+        opts = solver_options(shape, sc, warm=True)
+        if self.mu_init is not None:
+            opts["fatrop"] = {**opts["fatrop"], "mu_init": float(self.mu_init)}
+        lib = compiled_nlp(shape, log)
+        solver, _ = load_solver(lib, opts)
+        lay = StageLayout.of(shape)
+        scaling = default_scaling(scenario, model)
+        pv = parameters(sc, model, scaling)
+        m, d, a = scenario.n_objects, scenario.dim, model.actuators.count
+        lbg, ubg = lay.bounds_g()
+        lo_c, hi_c = scenario.center_bounds()
+        self._ready = {
+            "scenario": scenario,
+            "model": model,
+            "shape": shape,
+            "solver": solver,
+            "guard": _Guard(lib.path, lay.n_w),
+            "lock": threading.Lock(),
+            "layout": lay,
+            "params": pv,
+            "h_index": d * a + 3 * m,
+            "lbg": lbg,
+            "ubg": ubg,
+            "state_scale": scaling.state_scale(d),
+            "center": (lo_c, hi_c),
+            "limit": limit,
+            "tol": tolerances(scenario),
+        }
+        return time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ replan
+
+    def warm_start(self, request: ReplanRequest) -> CoarsePlan:
+        """The warm start on the coarse grid, knot 0 the estimate: the last replan's
+        iterate (used or not, the real-time iteration's carry-over) where it covers the
+        request's time, else the plan in force, shifted to now."""
+        ready = self._ready
+        assert ready is not None
+        model: Model = ready["model"]
+        k_r = self.knots
+        hr = request.horizon / (k_r - 1)
+        me = model.effective_masses()[None, :, None]
+        carry = self._carry
+        if carry is not None and carry[0] <= request.time + 1e-9 and carry[1] is request.plan:
+            t_rel = request.time - carry[0]
+            src_states, src_forces = carry[2].states, carry[2].forces
+            src_commands, src_h = carry[2].commands, carry[2].step
+        else:
+            plan = request.plan
+            t_rel = request.time - request.plan_start
+            src_states, src_forces = plan.states, plan.forces
+            src_commands, src_h = plan.commands, plan.sample_time
+        tau = t_rel + np.arange(k_r) * hr
+        states = parabola(src_states, src_forces / me, src_h, tau)
+        est = np.array(request.estimate, dtype=float)
+        lo, hi = ready["center"]
+        est[:, 0::2] = np.clip(est[:, 0::2], lo, hi)
+        states[0] = est
+        mid = np.floor((tau[:-1] + 0.5 * hr) / src_h).astype(int)
+        commands = np.where(
+            (mid < len(src_commands))[:, None],
+            src_commands[np.clip(mid, 0, len(src_commands) - 1)],
+            0.0,
+        )
+        return CoarsePlan(states, commands, self._forces(states, commands), hr)
+
+    def _forces(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        assert self._ready is not None
+        field_ = self._ready["model"].field
+        gains = np.stack([field_.all_gains(states[k, :, 0::2]) for k in range(len(commands))])
+        return np.einsum("kmad,ka->kmd", gains, commands)
+
+    def _bounds(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """FATROP's variable bounds: workspace, the start, the goals, the command bounds."""
+        ready = self._ready
+        assert ready is not None
+        sc: Scenario = ready["scenario"]
+        k_r = self.knots
+        m, d = sc.n_objects, sc.dim
+        lo_c, hi_c = ready["center"]
+        lo = np.full((k_r, m, 2 * d), -np.inf)
+        hi = np.full((k_r, m, 2 * d), np.inf)
+        lo[:, :, 0::2], hi[:, :, 0::2] = lo_c[None], hi_c[None]
+        lo[0] = hi[0] = start
+        for j, o in enumerate(sc.objects):
+            lo[-1, j, 1::2] = hi[-1, j, 1::2] = o.goal_velocity
+            if o.goal_tolerance == 0.0:
+                lo[-1, j, 0::2] = hi[-1, j, 0::2] = o.goal
+        act = ready["model"].actuators
+        return self._pack(lo, act.lower), self._pack(hi, act.upper)
+
+    def _pack(self, states: np.ndarray, commands: Any) -> np.ndarray:
+        """``w = [x_0, v_0, ..., x_{K-1}]`` in FATROP's order and scaling."""
+        ready = self._ready
+        assert ready is not None
+        k_r = self.knots
+        a = ready["model"].actuators.count
+        nx = states.shape[1] * states.shape[2]
+        w = np.zeros((k_r, nx + a))
+        w[:, :nx] = (states / ready["state_scale"]).reshape(k_r, nx)
+        w[:-1, nx:] = np.broadcast_to(commands, (k_r - 1, a))
+        return w.ravel()[: k_r * nx + (k_r - 1) * a]
+
+    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ready = self._ready
+        assert ready is not None
+        sc: Scenario = ready["scenario"]
+        k_r, m, d = self.knots, sc.n_objects, sc.dim
+        a = ready["model"].actuators.count
+        nx = m * 2 * d
+        full = np.concatenate([w, np.zeros(a)]).reshape(k_r, nx + a)
+        states = full[:, :nx].reshape(k_r, m, 2 * d) * ready["state_scale"]
+        return states, full[:-1, nx:]
+
+    def solve_coarse(self, request: ReplanRequest) -> tuple[CoarsePlan, str, int, str, float]:
+        """The coarse replan: ``(plan, FATROP's status, iterations, why refused ("" when
+        usable), largest violation in m)``."""
+        from ..solvers.fatrop import run_fatrop
+
+        if self._ready is None or self._ready["scenario"] is not request.scenario:
+            self.prepare(request.scenario)
+        ready = self._ready
+        assert ready is not None
+        deadline = None
+        if request.budget is not None:
+            deadline = time.monotonic() + max(request.budget - MARGIN, 1e-3)
+        warm = self.warm_start(request)
+        start = warm.states[0]
+        lbw, ubw = self._bounds(start)
+        w0 = np.clip(self._pack(warm.states, warm.commands), lbw, ubw)
+        pv = ready["params"].copy()
+        pv[ready["h_index"]] = warm.step
+        args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": ready["lbg"], "ubg": ready["ubg"],
+                "p": pv}
+        with ready["lock"]:
+            res = run_fatrop(ready["solver"], ready["guard"], args, deadline=deadline,
+                             on_iteration=None, should_stop=None, max_iter=ready["limit"])
+        states, commands = self._unpack(res.w)
+        iterate = CoarsePlan(states, commands, self._forces(states, commands), warm.step)
+        self._carry = (request.time, request.plan, iterate)
+        converged = res.status == "Solve_Succeeded"
+        usable_status = converged or (
+            res.iterations > 0
+            and (self.step == "rti" or res.status == "Maximum_WallTime_Exceeded")
+            and res.status in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded")
+        )
+        model = ready["model"]
+        coarse = rollout(iterate, model)
+        goal = None if converged else (ACCEPT_GOAL, ACCEPT_GOAL_VELOCITY)
+        ok, what, largest = check_coarse(coarse, start, ready["scenario"], model, ready["tol"],
+                                         goal)
+        why = ""
+        if not usable_status:
+            why = f"FATROP ended with {res.status}"
+        elif not ok:
+            why = f"iterate refused: {what}"
+        return coarse, res.status, res.iterations, why, largest
+
+    def replan(self, request: ReplanRequest) -> ReplanResult:
+        t0 = time.perf_counter()
+        try:
+            coarse, status, iters, why, largest = self.solve_coarse(request)
+        except (ValueError, RuntimeError) as exc:
+            return ReplanResult(None, time.perf_counter() - t0, 0, f"error: {exc}")
+        self.last = coarse
+        if why:
+            return ReplanResult(None, time.perf_counter() - t0, iters, why, largest)
+        plan = self._fine_plan(request, coarse, status, iters, largest, t0)
+        seconds = time.perf_counter() - t0
+        words = "solved" if status == "Solve_Succeeded" else "accepted iterate"
+        return ReplanResult(plan, seconds, iters, words, largest)
+
+    def _fine_plan(self, request: ReplanRequest, coarse: CoarsePlan, status: str, iters: int,
+                   largest: float, t0: float) -> Plan:
+        ready = self._ready
+        assert ready is not None
+        old = request.plan
+        ts = old.sample_time
+        n = knot_of(request.horizon, ts) + 1
+        states, forces, commands = resample(coarse, ready["model"], ts, n)
+        stats = SolverStats(
+            name=f"fatrop/replan ({self.knots} knots)",
+            return_status=status,
+            iterations=iters,
+            build_time=0.0,
+            init_time=0.0,
+            solve_time=time.perf_counter() - t0,
+            constraint_violation=largest,
+            extra={"knots": self.knots, "step": coarse.step, "replan_step": self.step},
+        )
+        return Plan(
+            status=Status.SOLVED,
+            cost=float(np.sum(commands**2)),
+            hold=old.hold,
+            integrator=old.integrator,
+            times=np.arange(n) * ts,
+            states=states,
+            forces=forces,
+            commands=commands,
+            actuators=old.actuators,
+            objects=old.objects,
+            solver=stats,
+            scenario=old.scenario,
+            init="warm:replan",
+        )
+
+
+def coarse_scenario(request: ReplanRequest, coarse: CoarsePlan) -> Scenario:
+    """The scenario a coarse replan solves (start = its knot 0, horizon = the time left,
+    sample time = its step), for :func:`fieldplan.verify.verify_plan`."""
+    sc = request.scenario
+    x0 = coarse.states[0]
+    objects = tuple(
+        replace(o, start=tuple(float(v) for v in x0[j, 0::2]),
+                start_velocity=tuple(float(v) for v in x0[j, 1::2]))
+        for j, o in enumerate(sc.objects)
+    )
+    k = len(coarse.states)
+    horizon = (k - 1) * coarse.step
+    return replace(sc, objects=objects,
+                   plan=replace(sc.plan, horizon=horizon, sample_time=coarse.step,
+                                knots=None, max_horizon=None, time_weight=0.0))
+
+
+def coarse_plan(request: ReplanRequest, coarse: CoarsePlan, template: Plan) -> Plan:
+    """A coarse replan as a :class:`~fieldplan.plan.Plan` of :func:`coarse_scenario`."""
+    k = len(coarse.states)
+    return replace(
+        template,
+        times=np.arange(k) * coarse.step,
+        states=coarse.states,
+        forces=coarse.forces,
+        commands=coarse.commands,
+        cost=float(np.sum(coarse.commands**2)),
+        duals=None,
+    )
+
+
+__all__ = [
+    "DEFAULT_KNOTS",
+    "CoarsePlan",
+    "FatropReplanner",
+    "check_coarse",
+    "coarse_plan",
+    "coarse_scenario",
+    "refuses",
+    "resample",
+]
