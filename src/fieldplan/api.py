@@ -656,9 +656,15 @@ class TrackOptions:
         ``"measured"`` (a replan takes over after its compute time) or ``"fixed:S"``
         (after S s; deterministic runs).
     replan_step
-        ``"full"`` (a warm-started solve to convergence) or ``"rti"``.
+        ``"auto"`` (``"rti"`` with FATROP, ``"full"`` with IPOPT), ``"full"`` (a
+        warm-started solve to convergence) or ``"rti"`` (a few iterations).
     replan_iterations
         Solver iterations of an ``"rti"`` step.
+    replan_backend
+        ``"fatrop"`` (FATROP on ``replan_knots`` knots, where it applies, else IPOPT) or
+        ``"ipopt"`` (see :class:`~fieldplan.tracking.replan.ReplanSettings`).
+    replan_knots
+        Knots of the FATROP replan grid.
     log
         ``True``: warnings and per-run progress on stderr; ``False``: none; a callable:
         called with each line.
@@ -684,8 +690,10 @@ class TrackOptions:
     replan: float | None = None
     replan_horizon: float | None = None
     replan_latency: str = "measured"
-    replan_step: str = "full"
+    replan_step: str = "auto"
     replan_iterations: int = 3
+    replan_backend: str = "fatrop"
+    replan_knots: int = 21
     log: bool | Callable[[str], None] = True
 
 
@@ -792,6 +800,8 @@ def track_settings(
                 latency=o.replan_latency,
                 step=o.replan_step,
                 iterations=o.replan_iterations,
+                backend=o.replan_backend,
+                knots=o.replan_knots,
             )
         except ValueError as exc:
             raise InputError("replan", None, str(exc)) from None

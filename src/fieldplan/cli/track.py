@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import api
 from ..errors import InputError
-from ..tracking.replan import STEPS
+from ..tracking.replan import BACKENDS, DEFAULT_KNOTS, STEPS
 from ..tracking.settings import (
     CLI_DELAY,
     CLI_MISMATCH,
@@ -202,9 +202,10 @@ def register(subparsers: Any) -> None:
     r.add_argument(
         "--replan-step",
         choices=STEPS,
-        default="full",
-        help="full: a warm-started solve to convergence within PERIOD (default); rti: "
-        "--replan-iterations solver iterations, the iterate used when nearly feasible",
+        default="auto",
+        help="auto: rti with FATROP, full with IPOPT (default; measured best); full: a "
+        "warm-started solve to convergence within PERIOD; rti: --replan-iterations solver "
+        "iterations, the iterate used when it passes the check",
     )
     r.add_argument(
         "--replan-iterations",
@@ -212,6 +213,21 @@ def register(subparsers: Any) -> None:
         metavar="K",
         default=3,
         help="iterations of an rti step (default 3)",
+    )
+    r.add_argument(
+        "--replan-backend",
+        choices=BACKENDS,
+        default="fatrop",
+        help="fatrop: FATROP on --replan-knots knots, the step stretched to the time left, "
+        "one compiled library for the run (default; IPOPT where FATROP does not apply); "
+        "ipopt: IPOPT on the plan's own grid",
+    )
+    r.add_argument(
+        "--replan-knots",
+        type=int,
+        metavar="K",
+        default=DEFAULT_KNOTS,
+        help=f"knots of the FATROP replan grid (default {DEFAULT_KNOTS})",
     )
     r.add_argument(
         "--disturb",
@@ -263,8 +279,10 @@ def options_from_args(args: argparse.Namespace) -> api.TrackOptions:
         replan=getattr(args, "replan", None),
         replan_horizon=getattr(args, "replan_horizon", None),
         replan_latency=getattr(args, "replan_latency", "measured"),
-        replan_step=getattr(args, "replan_step", "full"),
+        replan_step=getattr(args, "replan_step", "auto"),
         replan_iterations=getattr(args, "replan_iterations", 3),
+        replan_backend=getattr(args, "replan_backend", "fatrop"),
+        replan_knots=getattr(args, "replan_knots", DEFAULT_KNOTS),
         log=_err,
     )
 

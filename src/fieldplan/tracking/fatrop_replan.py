@@ -12,21 +12,29 @@ prepare`), and a replan only fills arrays and calls the solver.
 
 A replan:
 
-1. the warm start: the plan in force from now on, evaluated at the coarse knots (its force
-   is held over each of its steps, so between its knots the motion is the exact parabola)
-   with the estimate as knot 0, the command of each coarse step the plan's at the step's
-   middle; primal only (CasADi's FATROP interface takes no multipliers);
-2. FATROP from there (``MU_WARM``), stopped at the time budget by the library's deadline
-   guard; ``step = "full"`` runs to convergence (``max_iter``), ``step = "rti"`` at most
+1. the warm start (:func:`corrected_rollout`): from the estimate, a dynamically exact
+   return onto the plan in force (evaluated at the coarse knots; its force is held over each
+   of its steps, so between its knots the motion is the exact parabola), the coils'
+   commands allocated within their bounds at each knot; while the plan in force is the one
+   the last replan was computed against (that replan was refused), its iterate replaces the
+   plan in force there (the real-time iteration's carry-over). Primal only: CasADi's
+   FATROP interface takes no multipliers;
+2. each pair's distance at the knots widened by the chord of a coarse step (``sqrt(D^2 +
+   (f w h_r / 2)^2)``, ``w`` the pair's largest relative speed; :data:`CHORD_FACTOR`), so that
+   balls kept apart at the knots stay apart between them;
+3. FATROP from there (barrier ``MU_WARM``): ``step = "full"`` to convergence (``max_iter``,
+   stopped at the time budget by the library's deadline guard), ``step = "rti"`` at most
    ``iterations`` iterations;
-3. the check (:func:`check_coarse`): the coarse plan's dynamics defect, start, goals,
-   workspace and command bounds, clearance with the margin at the knots and no contact
-   between them, with :func:`fieldplan.verify.tolerances`; a converged solve or a last
-   iterate (``"rti"``, or a solve stopped by the deadline) that passes is used, anything
-   else is refused and the old plan stays in force;
-4. the coarse plan resampled on the tracker's sample time (:func:`resample`): held forces
-   make the states between coarse knots exact parabolas, the force and command of each
-   fine step are those of the coarse step it starts in.
+4. the reference handed over: the last iterate rolled out from the estimate with the same
+   critically damped return onto it (dynamically exact whatever the iterate's defects; a
+   converged iterate's is the same plan), checked (:func:`check_coarse`: start, workspace
+   and command bounds, clearance with the margin at the knots and no contact between them
+   with :func:`fieldplan.verify.tolerances`, the goal within :data:`ACCEPT_GOAL` and
+   :data:`ACCEPT_GOAL_VELOCITY`); a plan that fails is refused and the old plan stays in
+   force;
+5. resampled on the tracker's sample time (:func:`resample`): held forces make the states
+   between coarse knots exact parabolas, the force and command of each fine step are those
+   of the coarse step it starts in.
 
 Receding horizons (``ReplanSettings.horizon``), other integrators, holds, fields, bodies or
 obstacles are not handled here (:func:`refuses` says why); the tracker then uses the IPOPT
@@ -43,14 +51,18 @@ from typing import Any
 import numpy as np
 
 from ..model import Model, build_model
+from ..model.allocation import AllocationProblem, DaqpAllocator
+from ..model.fields import stacked_gains
 from ..notation import pair_indices
 from ..plan import Plan, SolverStats, Status
 from ..scenario import Scenario
 from ..verify import tolerances
-from .replan import ReplanRequest, ReplanResult, knot_of
+from .replan import DEFAULT_KNOTS, ReplanRequest, ReplanResult, knot_of
 
-#: Knots of the replan grid by default.
-DEFAULT_KNOTS = 41
+#: Rate of the warm start's return to the plan in force, 1/s (:func:`corrected_rollout`).
+DEFAULT_OMEGA = 8.0
+#: Safety factor on the relative speed of a pair in the chord widening of its distance.
+CHORD_FACTOR = 1.25
 #: Sub-steps per coarse step of the check between knots.
 SUBSTEPS = 10
 #: Wall time kept back from the budget for the check and the resampling after the solve, s.
@@ -131,6 +143,38 @@ def rollout(coarse: CoarsePlan, model: Model) -> CoarsePlan:
         x[k + 1, :, 0::2] = p + h * v + 0.5 * h * h * acc[k]
         x[k + 1, :, 1::2] = v + h * acc[k]
     return CoarsePlan(x, coarse.commands, coarse.forces, h)
+
+
+def corrected_rollout(
+    ref: CoarsePlan, start: np.ndarray, model: Model, allocator: Any, omega: float
+) -> CoarsePlan:
+    """A dynamically exact warm start from ``start`` back onto ``ref`` (the plan in force on
+    the coarse grid): at each knot the acceleration ``a* - omega^2 (p - p*) - 2 omega (v -
+    v*)`` (a critically damped return) is asked of the coils, the commands are allocated
+    within their bounds (``allocator``, the tracker's QP) and the force they give is held
+    over the step. Only the last knot is then off the plan by what is left of the
+    deviation (``exp(-omega T)`` of it, about)."""
+    me = model.effective_masses()[None, :, None][0]
+    field_ = model.field
+    h = ref.step
+    k_r = len(ref.states)
+    x = np.empty_like(ref.states)
+    x[0] = start
+    commands = np.empty_like(ref.commands)
+    forces = np.empty_like(ref.forces)
+    acc_ref = ref.forces / me[None]
+    for k in range(k_r - 1):
+        p, v = x[k, :, 0::2], x[k, :, 1::2]
+        a = (acc_ref[k] - omega * omega * (p - ref.states[k, :, 0::2])
+             - 2.0 * omega * (v - ref.states[k, :, 1::2]))
+        gains = stacked_gains(field_, p)
+        cmd = allocator.solve(gains, me * a)
+        commands[k] = cmd
+        forces[k] = np.einsum("mad,a->md", gains, cmd)
+        acc = forces[k] / me
+        x[k + 1, :, 0::2] = p + h * v + 0.5 * h * h * acc
+        x[k + 1, :, 1::2] = v + h * acc
+    return CoarsePlan(x, commands, forces, h)
 
 
 def check_coarse(
@@ -224,16 +268,31 @@ class FatropReplanner:
         FATROP's convergence tolerance (``tol``) of a replan.
     mu_init
         FATROP's initial barrier parameter (default: the planner's warm start, ``MU_WARM``).
+    omega
+        Rate, 1/s, of the warm start's return from the estimate to the plan in force
+        (:func:`corrected_rollout`); 0: the plan in force itself with the estimate as knot 0
+        (not dynamically consistent at the first step).
+    carry
+        Start from the last replan's iterate (shifted) while the plan in force is the one
+        it was computed against (a refused replan), the real-time iteration's carry-over.
+    chord_factor
+        Each pair's smallest center distance at the knots is widened to ``sqrt(D^2 + (f w
+        h / 2)^2)``, ``w`` the pair's largest relative speed in the warm start, so that
+        the coarse steps' chords keep the balls apart between the knots (0: the scenario's
+        distance ``D``).
     """
 
     def __init__(
         self,
         knots: int = DEFAULT_KNOTS,
-        step: str = "full",
+        step: str = "rti",
         iterations: int = 3,
         max_iter: int = 100,
         tolerance: float = 1e-6,
         mu_init: float | None = None,
+        omega: float = DEFAULT_OMEGA,
+        carry: bool = True,
+        chord_factor: float = CHORD_FACTOR,
     ) -> None:
         if knots < 3:
             raise ValueError(f"replan knots must be at least 3, got {knots}")
@@ -245,6 +304,9 @@ class FatropReplanner:
         self.max_iter = max_iter
         self.tolerance = tolerance
         self.mu_init = mu_init
+        self.omega = omega
+        self.carry = carry
+        self.chord_factor = chord_factor
         self.name = f"fatrop-{knots}/{step}"
         self._ready: dict[str, Any] | None = None
         #: The last replan's coarse plan (or None), for inspection and tests.
@@ -301,12 +363,16 @@ class FatropReplanner:
             "layout": lay,
             "params": pv,
             "h_index": d * a + 3 * m,
+            "dmin_index": d * a + 3 * m + 3,
+            "dmin": pv[d * a + 3 * m + 3 : d * a + 3 * m + 3 + shape.n_pairs].copy(),
+            "pairs": np.array(pair_indices(m), dtype=int).reshape(-1, 2),
             "lbg": lbg,
             "ubg": ubg,
             "state_scale": scaling.state_scale(d),
             "center": (lo_c, hi_c),
             "limit": limit,
             "tol": tolerances(scenario),
+            "allocator": DaqpAllocator(AllocationProblem.for_model(model)),
         }
         return time.perf_counter() - t0
 
@@ -323,7 +389,8 @@ class FatropReplanner:
         hr = request.horizon / (k_r - 1)
         me = model.effective_masses()[None, :, None]
         carry = self._carry
-        if carry is not None and carry[0] <= request.time + 1e-9 and carry[1] is request.plan:
+        if (self.carry and carry is not None and carry[0] <= request.time + 1e-9
+                and carry[1] is request.plan):
             t_rel = request.time - carry[0]
             src_states, src_forces = carry[2].states, carry[2].forces
             src_commands, src_h = carry[2].commands, carry[2].step
@@ -337,10 +404,17 @@ class FatropReplanner:
         est = np.array(request.estimate, dtype=float)
         lo, hi = ready["center"]
         est[:, 0::2] = np.clip(est[:, 0::2], lo, hi)
-        states[0] = est
         mid = np.floor((tau[:-1] + 0.5 * hr) / src_h).astype(int)
+        inside = (mid < len(src_commands))[:, None, None]
+        # the force of each coarse step: the source's at the step's middle (zero past its end)
+        forces = np.where(inside, src_forces[np.clip(mid, 0, len(src_forces) - 1)], 0.0)
+        if self.omega > 0:
+            ref = CoarsePlan(states, np.zeros((k_r - 1, ready["model"].actuators.count)),
+                             forces, hr)
+            return corrected_rollout(ref, est, model, ready["allocator"], self.omega)
+        states[0] = est
         commands = np.where(
-            (mid < len(src_commands))[:, None],
+            inside[:, :, 0],
             src_commands[np.clip(mid, 0, len(src_commands) - 1)],
             0.0,
         )
@@ -349,7 +423,7 @@ class FatropReplanner:
     def _forces(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
         assert self._ready is not None
         field_ = self._ready["model"].field
-        gains = np.stack([field_.all_gains(states[k, :, 0::2]) for k in range(len(commands))])
+        gains = np.stack([stacked_gains(field_, states[k, :, 0::2]) for k in range(len(commands))])
         return np.einsum("kmad,ka->kmd", gains, commands)
 
     def _bounds(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -412,6 +486,15 @@ class FatropReplanner:
         w0 = np.clip(self._pack(warm.states, warm.commands), lbw, ubw)
         pv = ready["params"].copy()
         pv[ready["h_index"]] = warm.step
+        # the pairs' smallest center distance at the knots, widened by the chord of a coarse
+        # step: two balls passing at relative speed w with their knots D apart come within
+        # sqrt(D^2 - (w h / 2)^2) between the knots
+        w_rel = np.max(np.linalg.norm(
+            warm.states[:, ready["pairs"][:, 0], 1::2] - warm.states[:, ready["pairs"][:, 1], 1::2],
+            axis=2), axis=0) if len(ready["pairs"]) else np.zeros(0)
+        d0 = ready["dmin"]
+        pv[ready["dmin_index"]: ready["dmin_index"] + len(d0)] = np.sqrt(
+            d0**2 + (self.chord_factor * w_rel * warm.step / 2) ** 2)
         args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": ready["lbg"], "ubg": ready["ubg"],
                 "p": pv}
         with ready["lock"]:
@@ -427,10 +510,15 @@ class FatropReplanner:
             and res.status in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded")
         )
         model = ready["model"]
-        coarse = rollout(iterate, model)
-        goal = None if converged else (ACCEPT_GOAL, ACCEPT_GOAL_VELOCITY)
+        # the reference handed over: the iterate rolled out from the estimate with a
+        # critically damped return onto it, dynamically exact whatever its defects (a
+        # converged iterate's are ~1e-9: the same plan)
+        coarse = corrected_rollout(iterate, start, model, ready["allocator"],
+                                   self.omega or DEFAULT_OMEGA)
+        # its dynamics are exact by construction; it ends off the goal by what is left of
+        # the iterate's defects
         ok, what, largest = check_coarse(coarse, start, ready["scenario"], model, ready["tol"],
-                                         goal)
+                                         (ACCEPT_GOAL, ACCEPT_GOAL_VELOCITY))
         why = ""
         if not usable_status:
             why = f"FATROP ended with {res.status}"

@@ -48,11 +48,13 @@ if TYPE_CHECKING:  # the initializers are the solver's side: imported when a rep
     from ..initializers import InitialGuess
 
 #: Steps a replanner can take per replan.
-STEPS = ("full", "rti")
+STEPS = ("auto", "full", "rti")
 #: Solver backends of a replan: FATROP on a fixed coarse grid
 #: (:class:`~fieldplan.tracking.fatrop_replan.FatropReplanner`), or IPOPT through the planner
 #: (:class:`WarmReplanner`).
 BACKENDS = ("fatrop", "ipopt")
+#: Knots of the FATROP replan grid by default (README, replanning: measured).
+DEFAULT_KNOTS = 21
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,9 @@ class ReplanSettings:
         as if every replan took ``S`` seconds (deterministic: runs repeat exactly for a seed;
         the solver then gets no wall-time limit, only its iteration limit).
     step
-        ``"full"``: a warm-started solve to convergence within the budget; ``"rti"``: a few
+        ``"auto"`` (default): ``"rti"`` with the FATROP backend, ``"full"`` with IPOPT (what
+        measured better with each: README, replanning). ``"full"``: a warm-started solve to
+        convergence within the budget; ``"rti"``: a few
         iterations (``iterations``), the iterate accepted when nearly feasible.
     iterations
         IPOPT iterations of one ``"rti"`` step; also the iteration limit of ``"full"`` is
@@ -95,13 +99,13 @@ class ReplanSettings:
     period: float
     horizon: float | None = None
     latency: str = "measured"
-    step: str = "full"
+    step: str = "auto"
     iterations: int = 3
     max_iter: int = 200
     accept_violation: float = 1e-6
     min_horizon: float = 0.1
     backend: str = "fatrop"
-    knots: int = 41
+    knots: int = DEFAULT_KNOTS
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -351,6 +355,7 @@ class WarmReplanner:
     ) -> None:
         if step not in STEPS:
             raise ValueError(f"unknown replan step {step!r}")
+        step = "full" if step == "auto" else step
         self.step = step
         self.iterations = iterations
         self.max_iter = max_iter
@@ -406,9 +411,10 @@ def make_replanner(settings: ReplanSettings, scenario: Scenario | None = None) -
         from .fatrop_replan import FatropReplanner, refuses
 
         if refuses(scenario, settings.horizon) is None:
-            return FatropReplanner(settings.knots, settings.step, settings.iterations,
+            step = "rti" if settings.step == "auto" else settings.step
+            return FatropReplanner(settings.knots, step, settings.iterations,
                                    settings.max_iter)
-    return WarmReplanner.from_settings(settings)
+    return WarmReplanner.from_settings(settings)  # "auto" is "full" there
 
 
 def extend_plan(new: Plan, old: Plan, offset: int) -> Plan:
