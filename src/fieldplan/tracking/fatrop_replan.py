@@ -15,23 +15,22 @@ A replan:
 1. the warm start (:func:`corrected_rollout`): from the estimate, a dynamically exact
    return onto the plan in force (evaluated at the coarse knots; its force is held over each
    of its steps, so between its knots the motion is the exact parabola), the coils'
-   commands allocated within their bounds at each knot; while the plan in force is the one
-   the last replan was computed against (that replan was refused), its iterate replaces the
-   plan in force there (the real-time iteration's carry-over). Primal only: CasADi's
+   commands allocated within their bounds at each knot (optionally, ``carry``, from the
+   last refused replan's iterate instead of the plan in force). Primal only: CasADi's
    FATROP interface takes no multipliers;
 2. each pair's distance at the knots widened by the chord of a coarse step (``sqrt(D^2 +
    (f w h_r / 2)^2)``, ``w`` the pair's largest relative speed; :data:`CHORD_FACTOR`), so that
    balls kept apart at the knots stay apart between them;
 3. FATROP from there (barrier ``MU_WARM``): ``step = "full"`` to convergence (``max_iter``,
    stopped at the time budget by the library's deadline guard), ``step = "rti"`` at most
-   ``iterations`` iterations;
-4. the reference handed over: the last iterate rolled out from the estimate with the same
-   critically damped return onto it (dynamically exact whatever the iterate's defects; a
-   converged iterate's is the same plan), checked (:func:`check_coarse`: start, workspace
-   and command bounds, clearance with the margin at the knots and no contact between them
-   with :func:`fieldplan.verify.tolerances`, the goal within :data:`ACCEPT_GOAL` and
-   :data:`ACCEPT_GOAL_VELOCITY`); a plan that fails is refused and the old plan stays in
-   force;
+   ``iterations`` iterations, with no deadline (see :meth:`FatropReplanner.solve_coarse`);
+4. the reference handed over: the last iterate rolled out from the estimate with a deadbeat
+   return onto it (dynamically exact whatever the iterate's defects, which it removes in
+   two steps; a converged iterate's rollout is the same plan), checked by
+   :func:`check_coarse`: start, workspace and command bounds, clearance with the margin at
+   the knots and no contact between them (:func:`fieldplan.verify.tolerances`), the goal
+   within :data:`ACCEPT_GOAL` and :data:`ACCEPT_GOAL_VELOCITY`; a plan that fails is
+   refused and the old plan stays in force;
 5. resampled on the tracker's sample time (:func:`resample`): held forces make the states
    between coarse knots exact parabolas, the force and command of each fine step are those
    of the coarse step it starts in.
@@ -146,14 +145,16 @@ def rollout(coarse: CoarsePlan, model: Model) -> CoarsePlan:
 
 
 def corrected_rollout(
-    ref: CoarsePlan, start: np.ndarray, model: Model, allocator: Any, omega: float
+    ref: CoarsePlan, start: np.ndarray, model: Model, allocator: Any, omega: float | None
 ) -> CoarsePlan:
     """A dynamically exact warm start from ``start`` back onto ``ref`` (the plan in force on
     the coarse grid): at each knot the acceleration ``a* - omega^2 (p - p*) - 2 omega (v -
     v*)`` (a critically damped return) is asked of the coils, the commands are allocated
     within their bounds (``allocator``, the tracker's QP) and the force they give is held
     over the step. Only the last knot is then off the plan by what is left of the
-    deviation (``exp(-omega T)`` of it, about)."""
+    deviation (``exp(-omega T)`` of it, about). ``omega = None``: the deadbeat return of a
+    held acceleration, ``-(p - p*) / h^2 - 1.5 (v - v*) / h``, which removes a deviation in
+    two steps (for small deviations: an iterate's defects)."""
     me = model.effective_masses()[None, :, None][0]
     field_ = model.field
     h = ref.step
@@ -163,10 +164,10 @@ def corrected_rollout(
     commands = np.empty_like(ref.commands)
     forces = np.empty_like(ref.forces)
     acc_ref = ref.forces / me[None]
+    kp, kd = (1.0 / (h * h), 1.5 / h) if omega is None else (omega * omega, 2.0 * omega)
     for k in range(k_r - 1):
         p, v = x[k, :, 0::2], x[k, :, 1::2]
-        a = (acc_ref[k] - omega * omega * (p - ref.states[k, :, 0::2])
-             - 2.0 * omega * (v - ref.states[k, :, 1::2]))
+        a = acc_ref[k] - kp * (p - ref.states[k, :, 0::2]) - kd * (v - ref.states[k, :, 1::2])
         gains = stacked_gains(field_, p)
         cmd = allocator.solve(gains, me * a)
         commands[k] = cmd
@@ -275,6 +276,9 @@ class FatropReplanner:
     carry
         Start from the last replan's iterate (shifted) while the plan in force is the one
         it was computed against (a refused replan), the real-time iteration's carry-over.
+        Off by default: measured on eight balls, refused iterates fed into the next replan
+        made every later one refused too (seed 0: 13 of 19, their rollouts' goal velocity
+        off by up to 0.6 m/s), against 11 refused of 76 over 4 seeds without.
     chord_factor
         Each pair's smallest center distance at the knots is widened to ``sqrt(D^2 + (f w
         h / 2)^2)``, ``w`` the pair's largest relative speed in the warm start, so that
@@ -291,7 +295,7 @@ class FatropReplanner:
         tolerance: float = 1e-6,
         mu_init: float | None = None,
         omega: float = DEFAULT_OMEGA,
-        carry: bool = True,
+        carry: bool = False,
         chord_factor: float = CHORD_FACTOR,
     ) -> None:
         if knots < 3:
@@ -478,7 +482,10 @@ class FatropReplanner:
         ready = self._ready
         assert ready is not None
         deadline = None
-        if request.budget is not None:
+        if request.budget is not None and self.step == "full":
+            # an rti step is bounded by its iterations: the deadline guard stops a solve by
+            # failing its evaluations, and FATROP then goes on evaluating Hessians for
+            # 50-400 ms before it returns (measured), which would make a step late
             deadline = time.monotonic() + max(request.budget - MARGIN, 1e-3)
         warm = self.warm_start(request)
         start = warm.states[0]
@@ -511,10 +518,9 @@ class FatropReplanner:
         )
         model = ready["model"]
         # the reference handed over: the iterate rolled out from the estimate with a
-        # critically damped return onto it, dynamically exact whatever its defects (a
-        # converged iterate's are ~1e-9: the same plan)
-        coarse = corrected_rollout(iterate, start, model, ready["allocator"],
-                                   self.omega or DEFAULT_OMEGA)
+        # deadbeat return onto it, dynamically exact whatever its defects (a converged
+        # iterate's are ~1e-9: the same plan)
+        coarse = corrected_rollout(iterate, start, model, ready["allocator"], None)
         # its dynamics are exact by construction; it ends off the goal by what is left of
         # the iterate's defects
         ok, what, largest = check_coarse(coarse, start, ready["scenario"], model, ready["tol"],
