@@ -505,16 +505,23 @@ class FatropReplanner:
         args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": ready["lbg"], "ubg": ready["ubg"],
                 "p": pv}
         with ready["lock"]:
-            res = run_fatrop(ready["solver"], ready["guard"], args, deadline=deadline,
-                             on_iteration=None, should_stop=None, max_iter=ready["limit"])
-        states, commands = self._unpack(res.w)
+            if deadline is None:
+                # bounded by its iterations: called in this thread (a worker thread's start
+                # and the polling cost 5 ms and more on a loaded machine, measured)
+                w, status, iterations = self._direct(args)
+            else:
+                res = run_fatrop(ready["solver"], ready["guard"], args, deadline=deadline,
+                                 on_iteration=None, should_stop=None,
+                                 max_iter=ready["limit"])
+                w, status, iterations = res.w, res.status, res.iterations
+        states, commands = self._unpack(w)
         iterate = CoarsePlan(states, commands, self._forces(states, commands), warm.step)
         self._carry = (request.time, request.plan, iterate)
-        converged = res.status == "Solve_Succeeded"
+        converged = status == "Solve_Succeeded"
         usable_status = converged or (
-            res.iterations > 0
-            and (self.step == "rti" or res.status == "Maximum_WallTime_Exceeded")
-            and res.status in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded")
+            iterations > 0
+            and (self.step == "rti" or status == "Maximum_WallTime_Exceeded")
+            and status in ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded")
         )
         model = ready["model"]
         # the reference handed over: the iterate rolled out from the estimate with a
@@ -527,10 +534,33 @@ class FatropReplanner:
                                          (ACCEPT_GOAL, ACCEPT_GOAL_VELOCITY))
         why = ""
         if not usable_status:
-            why = f"FATROP ended with {res.status}"
+            why = f"FATROP ended with {status}"
         elif not ok:
             why = f"iterate refused: {what}"
-        return coarse, res.status, res.iterations, why, largest
+        return coarse, status, iterations, why, largest
+
+    def _direct(self, args: dict[str, Any]) -> tuple[np.ndarray, str, int]:
+        """The solver called in this thread: ``(w, status, iterations)`` as
+        :func:`~fieldplan.solvers.fatrop.run_fatrop` names them."""
+        ready = self._ready
+        assert ready is not None
+        guard = ready["guard"]
+        guard.reset(None)
+        solver = ready["solver"]
+        try:
+            res = solver(**args)
+        except RuntimeError:
+            stats = dict(solver.stats())
+            return guard.last_x(), "Fatrop_Error", int(stats.get("iter_count", 0))
+        stats = dict(solver.stats())
+        iters = int(stats.get("iter_count", guard.iterations.value))
+        if stats.get("success"):
+            status = "Solve_Succeeded"
+        elif iters >= ready["limit"]:
+            status = "Maximum_Iterations_Exceeded"
+        else:
+            status = f"Fatrop_{stats.get('unified_return_status', 'failed')}"
+        return np.asarray(res["x"]).ravel(), status, iters
 
     def replan(self, request: ReplanRequest) -> ReplanResult:
         t0 = time.perf_counter()
