@@ -320,10 +320,11 @@ class FatropReplanner:
 
     # ------------------------------------------------------------------ set-up
 
-    def prepare(self, scenario: Scenario, log: Any = None) -> float:
-        """Compile (or load) the library and set FATROP up for ``scenario``'s replans;
-        returns the seconds it took. Called once before the run; a replan calls it itself
-        when it was not."""
+    def prepare(self, scenario: Scenario, plan: Plan | None = None, log: Any = None) -> float:
+        """Compile (or load) the library and set FATROP up for ``scenario``'s replans, and
+        with ``plan`` make one untimed replan from its start (the first call of a loaded
+        solver costs up to a second more, measured); returns the seconds it took. Called
+        once before the run; a replan calls it itself when it was not."""
         from ..solvers import blasfeo
         from ..solvers.fatrop import (
             Shape,
@@ -378,6 +379,9 @@ class FatropReplanner:
             "tol": tolerances(scenario),
             "allocator": DaqpAllocator(AllocationProblem.for_model(model)),
         }
+        if plan is not None and len(plan.times) > 2:
+            self.solve_coarse(ReplanRequest(scenario, np.asarray(plan.states[0]), 0.0, plan,
+                                            0.0, plan.horizon, None))
         return time.perf_counter() - t0
 
     # ------------------------------------------------------------------ replan

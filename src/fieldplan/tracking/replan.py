@@ -495,7 +495,7 @@ class ReplanSchedule:
         self.setup_seconds = 0.0
         prepare = getattr(replanner, "prepare", None)
         if prepare is not None:  # compile / set up before the run, not inside a replan
-            self.setup_seconds = float(prepare(scenario))
+            self.setup_seconds = float(prepare(scenario, plan))
 
     def horizon_at(self, k: int) -> int | None:
         """Samples to plan over from step ``k``, or ``None`` for no replan now."""
