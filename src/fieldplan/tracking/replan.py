@@ -20,8 +20,11 @@ past its end), with the multipliers of the plan's NLP shifted the same way
 (:func:`shift_duals`; only the fast method's record, ``Plan.duals["method"] == "fast"``, is
 understood, otherwise the start is primal only).
 
-Two implementations, both through :func:`fieldplan.solve.plan_scenario` with the fast
-method (IPOPT; see :meth:`WarmReplanner.replan` for why not ``"auto"``):
+Two backends (``ReplanSettings.backend``): ``"fatrop"`` (the default),
+:class:`~fieldplan.tracking.fatrop_replan.FatropReplanner`, FATROP on a fixed coarse grid
+with one compiled library for the run, where it handles the scenario (see that module); and
+``"ipopt"``, through :func:`fieldplan.solve.plan_scenario` with the fast method (IPOPT; see
+:meth:`WarmReplanner.replan` for why not ``"auto"``), on the plan's own grid:
 
 - :class:`WarmReplanner` (``step = "full"``): a warm-started IPOPT solve to the scenario's
   tolerance, limited to the time budget (IPOPT's wall-time limit) when the latency is measured.
