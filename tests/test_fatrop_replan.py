@@ -12,6 +12,7 @@ from fieldplan.plan import Plan
 from fieldplan.scenario import scenario_from_dict
 from fieldplan.solve import plan_scenario
 from fieldplan.tracking.fatrop_replan import (
+    ACCEPT_GOAL,
     CoarsePlan,
     FatropReplanner,
     check_coarse,
@@ -86,22 +87,23 @@ def test_a_kicked_replan_starts_at_the_estimate_and_passes_verify(swap_plan) -> 
     est[0, 1] += 0.02  # ball 0 kicked by 20 mm/s along x
     est[1, 2] += 0.001  # ball 1 1 mm off in y
     req = _request(swap_plan, t, est)
-    rp = FatropReplanner(21, "full")
-    res = rp.replan(req)
-    assert res.plan is not None, res.status
-    assert rp.last is not None
-    assert np.allclose(res.plan.states[0], est, atol=1e-12)
-    # the coarse replan is a plan of its own scenario: verify's checker passes it but for
-    # the goal, which the rollout (the reference handed over) meets within ACCEPT_GOAL
-    scenario = coarse_scenario(req, rp.last)
-    verdict = verify_plan(scenario, coarse_plan(req, rp.last, swap_plan))
-    failed = {c.name for c in verdict.checks if not c.ok}
-    assert failed <= {"goal reached"}, verdict.table()
     goal = np.array([o.goal for o in req.scenario.objects])
-    assert np.abs(res.plan.states[-1, :, 0::2] - goal).max() < 5e-4
-    # the fine plan on the tracker's grid, to the plan's final time
-    assert len(res.plan.times) == len(swap_plan.times) - k
-    assert res.plan.sample_time == pytest.approx(swap_plan.sample_time)
+    for step in ("full", "rti"):
+        rp = FatropReplanner(21, step)
+        res = rp.replan(req)
+        assert res.plan is not None, (step, res.status)
+        assert rp.last is not None
+        assert np.allclose(res.plan.states[0], est, atol=1e-12)
+        # the coarse replan handed over is a plan of its own scenario (start = the
+        # estimate, horizon = the time left, sample time = its step): verify's checker
+        # passes it; an rti iterate is only held to the goal within ACCEPT_GOAL
+        verdict = verify_plan(coarse_scenario(req, rp.last), coarse_plan(req, rp.last, swap_plan))
+        failed = {c.name for c in verdict.checks if not c.ok}
+        assert failed <= ({"goal reached"} if step == "rti" else set()), verdict.table()
+        assert np.abs(res.plan.states[-1, :, 0::2] - goal).max() < ACCEPT_GOAL
+        # the fine plan on the tracker's grid, to the plan's final time
+        assert len(res.plan.times) == len(swap_plan.times) - k
+        assert res.plan.sample_time == pytest.approx(swap_plan.sample_time)
 
 
 def test_the_check_agrees_with_verify_on_a_contact_between_knots(swap_plan) -> None:
@@ -149,3 +151,13 @@ def test_make_replanner_picks_fatrop_where_it_applies(two_ball_swap) -> None:
         ReplanSettings(0.1, backend="acados")
     with pytest.raises(ValueError, match="knots"):
         ReplanSettings(0.1, knots=2)
+
+
+def test_a_replan_from_an_overlapping_estimate_is_refused(swap_plan) -> None:
+    t = 0.3
+    k = round(t / swap_plan.sample_time)
+    est = swap_plan.states[k].copy()
+    est[1, 0::2] = est[0, 0::2] + [0.004, 0.0]  # ball 1 4 mm from ball 0: radii 5 mm each
+    res = FatropReplanner(21, "rti").replan(_request(swap_plan, t, est))
+    assert res.plan is None
+    assert "refused" in res.status or "FATROP ended" in res.status, res.status
