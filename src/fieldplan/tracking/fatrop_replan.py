@@ -42,8 +42,10 @@ replanner (:class:`~fieldplan.tracking.replan.WarmReplanner`).
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -320,7 +322,8 @@ class FatropReplanner:
 
     # ------------------------------------------------------------------ set-up
 
-    def prepare(self, scenario: Scenario, plan: Plan | None = None, log: Any = None) -> float:
+    def prepare(self, scenario: Scenario, plan: Plan | None = None,
+                log: Callable[[str], None] | None = None) -> float:
         """Compile (or load) the library and set FATROP up for ``scenario``'s replans, and
         with ``plan`` make one untimed replan from its start (the first call of a loaded
         solver costs up to a second more, measured); returns the seconds it took. Called
@@ -350,6 +353,10 @@ class FatropReplanner:
         opts = solver_options(shape, sc, warm=True)
         if self.mu_init is not None:
             opts["fatrop"] = {**opts["fatrop"], "mu_init": float(self.mu_init)}
+        if log is None:  # a first compile takes ~20 s: say so, as `fieldplan plan` does
+            def log(msg: str) -> None:
+                print(f"fieldplan: replanning: {msg}", file=sys.stderr, flush=True)
+
         lib = compiled_nlp(shape, log)
         solver, _ = load_solver(lib, opts)
         lay = StageLayout.of(shape)
@@ -380,8 +387,11 @@ class FatropReplanner:
             "allocator": DaqpAllocator(AllocationProblem.for_model(model)),
         }
         if plan is not None and len(plan.times) > 2:
-            self.solve_coarse(ReplanRequest(scenario, np.asarray(plan.states[0]), 0.0, plan,
-                                            0.0, plan.horizon, None))
+            try:  # only to warm the solver up: its outcome does not matter
+                self.solve_coarse(ReplanRequest(scenario, np.asarray(plan.states[0]), 0.0,
+                                                plan, 0.0, plan.horizon, None))
+            except (ValueError, RuntimeError):
+                pass
         return time.perf_counter() - t0
 
     # ------------------------------------------------------------------ replan
