@@ -68,9 +68,10 @@ CHORD_FACTOR = 1.25
 SUBSTEPS = 10
 #: Wall time kept back from the budget for the check and the resampling after the solve, s.
 MARGIN = 0.004
-#: Goal tolerances of a real-time iterate (not converged) on its rollout: position, m, and
+#: Goal tolerances of the reference handed over (the iterate's rollout): position, m, and
 #: velocity, m/s (the issue's target is every ball within 2 mm of its goal 0.5 s after the
-#: end; the tracker holds the final reference over that time).
+#: end; the tracker holds the final reference over that time). A converged iterate's rollout
+#: ends within ~1e-8 m (measured on the two-ball swap).
 ACCEPT_GOAL = 5e-4
 ACCEPT_GOAL_VELOCITY = 5e-3
 
@@ -280,7 +281,7 @@ class FatropReplanner:
         it was computed against (a refused replan), the real-time iteration's carry-over.
         Off by default: measured on eight balls, refused iterates fed into the next replan
         made every later one refused too (seed 0: 13 of 19, their rollouts' goal velocity
-        off by up to 0.6 m/s), against 11 refused of 76 over 4 seeds without.
+        off by up to 0.6 m/s), against 11 of 76 unusable over 4 seeds without.
     chord_factor
         Each pair's smallest center distance at the knots is widened to ``sqrt(D^2 + (f w
         h / 2)^2)``, ``w`` the pair's largest relative speed in the warm start, so that
