@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     p.add_argument("--horizon", type=float, default=None)
     p.add_argument("--latency", default="measured")
     p.add_argument("--step", choices=("auto", "full", "rti"), default="auto")
-    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--iterations", type=int, default=2)
     p.add_argument("--backend", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--knots", type=int, default=21)
     p.add_argument("--disturb", action="append", default=[])

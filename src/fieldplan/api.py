@@ -691,7 +691,7 @@ class TrackOptions:
     replan_horizon: float | None = None
     replan_latency: str = "measured"
     replan_step: str = "auto"
-    replan_iterations: int = 3
+    replan_iterations: int = 2
     replan_backend: str = "fatrop"
     replan_knots: int = 21
     log: bool | Callable[[str], None] = True

@@ -211,8 +211,8 @@ def register(subparsers: Any) -> None:
         "--replan-iterations",
         type=int,
         metavar="K",
-        default=3,
-        help="iterations of an rti step (default 3)",
+        default=2,
+        help="iterations of an rti step (default 2)",
     )
     r.add_argument(
         "--replan-backend",
@@ -280,7 +280,7 @@ def options_from_args(args: argparse.Namespace) -> api.TrackOptions:
         replan_horizon=getattr(args, "replan_horizon", None),
         replan_latency=getattr(args, "replan_latency", "measured"),
         replan_step=getattr(args, "replan_step", "auto"),
-        replan_iterations=getattr(args, "replan_iterations", 3),
+        replan_iterations=getattr(args, "replan_iterations", 2),
         replan_backend=getattr(args, "replan_backend", "fatrop"),
         replan_knots=getattr(args, "replan_knots", DEFAULT_KNOTS),
         log=_err,

@@ -293,7 +293,7 @@ class FatropReplanner:
         self,
         knots: int = DEFAULT_KNOTS,
         step: str = "rti",
-        iterations: int = 3,
+        iterations: int = 2,
         max_iter: int = 100,
         tolerance: float = 1e-6,
         mu_init: float | None = None,

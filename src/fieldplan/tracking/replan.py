@@ -79,11 +79,12 @@ class ReplanSettings:
     step
         ``"auto"`` (default): ``"rti"`` with the FATROP backend, ``"full"`` with IPOPT (what
         measured better with each: README, replanning). ``"full"``: a warm-started solve to
-        convergence within the budget; ``"rti"``: a few
-        iterations (``iterations``), the iterate accepted when nearly feasible.
+        convergence within the budget; ``"rti"``: a few iterations (``iterations``), the
+        iterate accepted when it passes the backend's check.
     iterations
-        IPOPT iterations of one ``"rti"`` step; also the iteration limit of ``"full"`` is
-        ``max_iter`` below.
+        Solver iterations of one ``"rti"`` step (default 2: with FATROP on eight balls, 2
+        kept every replan on time under load where 3 made some late; README, replanning);
+        the iteration limit of ``"full"`` is ``max_iter`` below.
     max_iter
         Iteration limit of a ``"full"`` replan.
     accept_violation
@@ -103,7 +104,7 @@ class ReplanSettings:
     horizon: float | None = None
     latency: str = "measured"
     step: str = "auto"
-    iterations: int = 3
+    iterations: int = 2
     max_iter: int = 200
     accept_violation: float = 1e-6
     min_horizon: float = 0.1
