@@ -153,8 +153,9 @@ def corrected_rollout(
     """A dynamically exact warm start from ``start`` back onto ``ref`` (the plan in force on
     the coarse grid): at each knot the acceleration ``a* - omega^2 (p - p*) - 2 omega (v -
     v*)`` (a critically damped return) is asked of the coils, the commands are allocated
-    within their bounds (``allocator``, the tracker's QP) and the force they give is held
-    over the step. Only the last knot is then off the plan by what is left of the
+    within their bounds (``allocator``, the tracker's QP; ``None``: the least-norm change
+    of ``ref``'s commands that gives the force, clipped to the bounds) and the force they
+    give is held over the step. Only the last knot is then off the plan by what is left of the
     deviation (``exp(-omega T)`` of it, about). ``omega = None``: the deadbeat return of a
     held acceleration, ``-(p - p*) / h^2 - 1.5 (v - v*) / h``, which removes a deviation in
     two steps (for small deviations: an iterate's defects)."""
@@ -168,11 +169,19 @@ def corrected_rollout(
     forces = np.empty_like(ref.forces)
     acc_ref = ref.forces / me[None]
     kp, kd = (1.0 / (h * h), 1.5 / h) if omega is None else (omega * omega, 2.0 * omega)
+    lo, hi = model.actuators.lower, model.actuators.upper
     for k in range(k_r - 1):
         p, v = x[k, :, 0::2], x[k, :, 1::2]
         a = acc_ref[k] - kp * (p - ref.states[k, :, 0::2]) - kd * (v - ref.states[k, :, 1::2])
         gains = stacked_gains(field_, p)
-        cmd = allocator.solve(gains, me * a)
+        if allocator is None:  # the least change of the reference's commands, clipped
+            b = np.transpose(gains, (0, 2, 1)).reshape(-1, gains.shape[1])  # (M D, A)
+            r = (me * a).ravel() - b @ ref.commands[k]
+            bbt = b @ b.T
+            bbt[np.diag_indices_from(bbt)] += 1e-12 * np.trace(bbt)
+            cmd = np.clip(ref.commands[k] + b.T @ np.linalg.solve(bbt, r), lo, hi)
+        else:
+            cmd = allocator.solve(gains, me * a)
         commands[k] = cmd
         forces[k] = np.einsum("mad,a->md", gains, cmd)
         acc = forces[k] / me
@@ -287,6 +296,10 @@ class FatropReplanner:
         h / 2)^2)``, ``w`` the pair's largest relative speed in the warm start, so that
         the coarse steps' chords keep the balls apart between the knots (0: the scenario's
         distance ``D``).
+    allocation
+        The rollouts' allocation of the commands: ``"qp"`` (the tracker's bounded
+        least-squares QP, DAQP) or ``"least-norm"`` (the least change of the reference's
+        commands that gives the force, clipped to the bounds).
     """
 
     def __init__(
@@ -300,6 +313,7 @@ class FatropReplanner:
         omega: float = DEFAULT_OMEGA,
         carry: bool = False,
         chord_factor: float = CHORD_FACTOR,
+        allocation: str = "qp",
     ) -> None:
         if knots < 3:
             raise ValueError(f"replan knots must be at least 3, got {knots}")
@@ -314,6 +328,9 @@ class FatropReplanner:
         self.omega = omega
         self.carry = carry
         self.chord_factor = chord_factor
+        if allocation not in ("qp", "least-norm"):
+            raise ValueError(f"unknown rollout allocation {allocation!r}")
+        self.allocation = allocation
         self.name = f"fatrop-{knots}/{step}"
         self._ready: dict[str, Any] | None = None
         #: The last replan's coarse plan (or None), for inspection and tests.
@@ -427,17 +444,21 @@ class FatropReplanner:
         inside = (mid < len(src_commands))[:, None, None]
         # the force of each coarse step: the source's at the step's middle (zero past its end)
         forces = np.where(inside, src_forces[np.clip(mid, 0, len(src_forces) - 1)], 0.0)
-        if self.omega > 0:
-            ref = CoarsePlan(states, np.zeros((k_r - 1, ready["model"].actuators.count)),
-                             forces, hr)
-            return corrected_rollout(ref, est, model, ready["allocator"], self.omega)
-        states[0] = est
         commands = np.where(
             inside[:, :, 0],
             src_commands[np.clip(mid, 0, len(src_commands) - 1)],
             0.0,
         )
+        if self.omega > 0:
+            ref = CoarsePlan(states, commands, forces, hr)
+            return corrected_rollout(ref, est, model, self._allocator(), self.omega)
+        states[0] = est
         return CoarsePlan(states, commands, self._forces(states, commands), hr)
+
+    def _allocator(self) -> Any:
+        """The rollouts' allocation: the QP (``"qp"``) or ``None`` (least-norm change)."""
+        assert self._ready is not None
+        return self._ready["allocator"] if self.allocation == "qp" else None
 
     def _forces(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
         assert self._ready is not None
@@ -542,7 +563,7 @@ class FatropReplanner:
         # the reference handed over: the iterate rolled out from the estimate with a
         # deadbeat return onto it, dynamically exact whatever its defects (a converged
         # iterate's are ~1e-9: the same plan)
-        coarse = corrected_rollout(iterate, start, model, ready["allocator"], None)
+        coarse = corrected_rollout(iterate, start, model, self._allocator(), None)
         # its dynamics are exact by construction; it ends off the goal by what is left of
         # the iterate's defects
         ok, what, largest = check_coarse(coarse, start, ready["scenario"], model, ready["tol"],
