@@ -20,8 +20,11 @@ past its end), with the multipliers of the plan's NLP shifted the same way
 (:func:`shift_duals`; only the fast method's record, ``Plan.duals["method"] == "fast"``, is
 understood, otherwise the start is primal only).
 
-Two implementations, both through :func:`fieldplan.solve.plan_scenario` with the fast
-method (IPOPT; see :meth:`WarmReplanner.replan` for why not ``"auto"``):
+Two backends (``ReplanSettings.backend``): ``"fatrop"`` (the default),
+:class:`~fieldplan.tracking.fatrop_replan.FatropReplanner`, FATROP on a fixed coarse grid
+with one compiled library for the run, where it handles the scenario (see that module); and
+``"ipopt"``, through :func:`fieldplan.solve.plan_scenario` with the fast method (IPOPT; see
+:meth:`WarmReplanner.replan` for why not ``"auto"``), on the plan's own grid:
 
 - :class:`WarmReplanner` (``step = "full"``): a warm-started IPOPT solve to the scenario's
   tolerance, limited to the time budget (IPOPT's wall-time limit) when the latency is measured.
@@ -48,7 +51,13 @@ if TYPE_CHECKING:  # the initializers are the solver's side: imported when a rep
     from ..initializers import InitialGuess
 
 #: Steps a replanner can take per replan.
-STEPS = ("full", "rti")
+STEPS = ("auto", "full", "rti")
+#: Solver backends of a replan: FATROP on a fixed coarse grid
+#: (:class:`~fieldplan.tracking.fatrop_replan.FatropReplanner`), or IPOPT through the planner
+#: (:class:`WarmReplanner`).
+BACKENDS = ("fatrop", "ipopt")
+#: Knots of the FATROP replan grid by default (README, replanning: measured).
+DEFAULT_KNOTS = 21
 
 
 @dataclass(frozen=True)
@@ -68,27 +77,39 @@ class ReplanSettings:
         as if every replan took ``S`` seconds (deterministic: runs repeat exactly for a seed;
         the solver then gets no wall-time limit, only its iteration limit).
     step
-        ``"full"``: a warm-started solve to convergence within the budget; ``"rti"``: a few
-        iterations (``iterations``), the iterate accepted when nearly feasible.
+        ``"auto"`` (default): ``"rti"`` with the FATROP backend, ``"full"`` with IPOPT (what
+        measured better with each: README, replanning). ``"full"``: a warm-started solve to
+        convergence within the budget; ``"rti"``: a few iterations (``iterations``), the
+        iterate accepted when it passes the backend's check.
     iterations
-        IPOPT iterations of one ``"rti"`` step; also the iteration limit of ``"full"`` is
-        ``max_iter`` below.
+        Solver iterations of one ``"rti"`` step (default 2: with FATROP on eight balls, 2
+        kept every replan on time under load where 3 made some late; README, replanning);
+        the iteration limit of ``"full"`` is ``max_iter`` below.
     max_iter
         Iteration limit of a ``"full"`` replan.
     accept_violation
         Largest constraint violation (the NLP's scaling) of an accepted ``"rti"`` iterate.
     min_horizon
         No replan when less than this is left of the plan (shrinking horizon), s.
+    backend
+        ``"fatrop"`` (default): FATROP on ``knots`` knots, the step stretched to the time left
+        (:mod:`fieldplan.tracking.fatrop_replan`); where it does not apply (a receding
+        horizon, another integrator or field, obstacles) the IPOPT replanner is used.
+        ``"ipopt"``: :class:`WarmReplanner` on the plan's own grid.
+    knots
+        Knots of the FATROP replan grid.
     """
 
     period: float
     horizon: float | None = None
     latency: str = "measured"
-    step: str = "full"
-    iterations: int = 3
+    step: str = "auto"
+    iterations: int = 2
     max_iter: int = 200
     accept_violation: float = 1e-6
     min_horizon: float = 0.1
+    backend: str = "fatrop"
+    knots: int = DEFAULT_KNOTS
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.period) and self.period > 0):
@@ -100,6 +121,11 @@ class ReplanSettings:
         parse_latency(self.latency)
         if self.step not in STEPS:
             raise ValueError(f"replan step must be one of {', '.join(STEPS)}, not {self.step!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"replan backend must be one of {', '.join(BACKENDS)}, not "
+                             f"{self.backend!r}")
+        if isinstance(self.knots, bool) or not isinstance(self.knots, int) or self.knots < 3:
+            raise ValueError(f"replan knots must be a whole number >= 3, got {self.knots!r}")
         for name in ("iterations", "max_iter"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -333,6 +359,7 @@ class WarmReplanner:
     ) -> None:
         if step not in STEPS:
             raise ValueError(f"unknown replan step {step!r}")
+        step = "full" if step == "auto" else step
         self.step = step
         self.iterations = iterations
         self.max_iter = max_iter
@@ -380,9 +407,18 @@ class WarmReplanner:
         return ReplanResult(None, seconds, iters, plan.status.describe(), viol)
 
 
-def make_replanner(settings: ReplanSettings) -> Replanner:
-    """The replanner for ``settings`` (today always :class:`WarmReplanner`)."""
-    return WarmReplanner.from_settings(settings)
+def make_replanner(settings: ReplanSettings, scenario: Scenario | None = None) -> Replanner:
+    """The replanner for ``settings``: with ``backend = "fatrop"`` a
+    :class:`~fieldplan.tracking.fatrop_replan.FatropReplanner` where it handles
+    ``scenario`` (and ``settings.horizon``), else :class:`WarmReplanner`."""
+    if settings.backend == "fatrop" and scenario is not None:
+        from .fatrop_replan import FatropReplanner, refuses
+
+        if refuses(scenario, settings.horizon) is None:
+            step = "rti" if settings.step == "auto" else settings.step
+            return FatropReplanner(settings.knots, step, settings.iterations,
+                                   settings.max_iter)
+    return WarmReplanner.from_settings(settings)  # "auto" is "full" there
 
 
 def extend_plan(new: Plan, old: Plan, offset: int) -> Plan:
@@ -459,6 +495,11 @@ class ReplanSchedule:
         self.events: list[dict[str, Any]] = []
         self.in_force: list[dict[str, Any]] = [{"plan": 0, "from": 0.0, "until": None}]
         self.applied = 0
+        #: seconds the replanner's set-up took before the run (compiling or loading)
+        self.setup_seconds = 0.0
+        prepare = getattr(replanner, "prepare", None)
+        if prepare is not None:  # compile / set up before the run, not inside a replan
+            self.setup_seconds = float(prepare(scenario, plan))
 
     def horizon_at(self, k: int) -> int | None:
         """Samples to plan over from step ``k``, or ``None`` for no replan now."""
