@@ -185,6 +185,11 @@ def test_stop_request_returns_the_last_iterate(tmp_path, monkeypatch):
     plan = plan_scenario(s, method="fatrop", should_stop=stop)
     assert plan.status.value == "interrupted"
     assert np.all(np.isfinite(plan.states))
+    # FATROP may still be ending in its thread (left behind after the stop): the next solve
+    # of the same library waits for it, starts with a fresh guard and is solved correctly
+    again = plan_scenario(s, method="fatrop")
+    assert again.status.ok and verify_plan(s, again).ok
+    assert again.solver.extra["kernel_cache"] == plan.solver.extra["kernel_cache"]
 
 
 def test_blasfeo_falls_back_to_the_wheel_copy_and_says_so(tmp_path):

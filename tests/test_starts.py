@@ -37,8 +37,22 @@ def test_two_starts_keep_the_cheaper_checked_plan(tmp_path, monkeypatch):
 
 
 def test_a_second_start_over_its_time_is_dropped(tmp_path, monkeypatch):
+    import time
+
+    from fieldplan import solve
+
     monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
     monkeypatch.setattr("fieldplan.starts.GRACE", 0.0)  # no time beyond the first's
+    real = solve.solve_transcription
+
+    def slow_second(tr, guess, **kw):  # the second start waits until it is stopped
+        if tr.options.get("_slot") == 1:
+            t0 = time.monotonic()
+            while not kw["should_stop"]() and time.monotonic() - t0 < 60:
+                time.sleep(0.01)
+        return real(tr, guess, **kw)
+
+    monkeypatch.setattr(solve, "solve_transcription", slow_second)
     s = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05, method="fatrop")
     plan = plan_with_recovery(s, starts=2)
     starts = plan.solver.extra["starts"]

@@ -24,6 +24,7 @@ import math
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -467,6 +468,8 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
     from .solve import make_guess
 
     say = _logger(opts.log)
+    limit = scenario.plan.time_limit  # bounds the initializer too, not only the solves
+    deadline = None if limit is None else time.monotonic() + limit
     if opts.starts not in (1, 2):
         raise InputError("fieldplan.plan", "starts", f"must be 1 or 2, not {opts.starts!r}")
     p = scenario.plan
@@ -510,6 +513,7 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
             should_stop=opts.should_stop or stop,
             log=say,
             starts=opts.starts,
+            deadline=deadline,
         )
     done = getattr(progress, "close", None)
     if done is not None:

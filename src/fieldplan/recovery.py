@@ -58,14 +58,17 @@ def plan_with_recovery(
     should_stop: Callable[[], bool] | None = None,
     log: Callable[[str], None] | None = None,
     starts: int = 1,
+    deadline: float | None = None,
 ) -> Plan:
     """Plan, and on failure retry with the strategies of the module docstring; ``starts =
     2`` solves the first attempt from a second start beside the first
-    (:mod:`fieldplan.starts`)."""
+    (:mod:`fieldplan.starts`). ``deadline`` (``time.monotonic``): when everything must end
+    (default: the scenario's ``time_limit`` from now)."""
     say = log or (lambda _msg: None)
     attempts: list[dict[str, Any]] = []
     limit = scenario.plan.time_limit
-    deadline = None if limit is None else time.monotonic() + limit
+    if deadline is None and limit is not None:
+        deadline = time.monotonic() + limit
 
     def first_attempt() -> Plan:
         return plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop,

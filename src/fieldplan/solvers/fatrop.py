@@ -573,6 +573,15 @@ class FatropSolve:
     stats: dict[str, Any]
     lam_w: np.ndarray | None = None
     lam_g: np.ndarray | None = None
+    abandoned: bool = False
+
+
+#: After a stop (Ctrl-C, ``should_stop``, the deadline) FATROP is given this long to end
+#: before its thread is left to finish on its own. Measured: the guard makes every
+#: evaluation fail, but CasADi's FATROP interface ignores the Hessian's and the Jacobian's
+#: return codes, and FATROP then iterates in its restoration phase on stale values for
+#: 2.5-4 s (eight balls) before it gives up.
+STOP_GRACE = 0.1
 
 
 def run_fatrop(
@@ -584,21 +593,36 @@ def run_fatrop(
     on_iteration: Callable[[int, np.ndarray], None] | None,
     should_stop: Callable[[], bool] | None,
     max_iter: int | None = None,
+    lock: threading.Lock | None = None,
 ) -> FatropSolve:
     """Run ``solver(**args)`` in a worker thread, watching it from this one; ``max_iter`` is
-    the solver's iteration limit (to name that ending)."""
+    the solver's iteration limit (to name that ending).
+
+    ``lock`` (held by the caller: the library's) allows leaving FATROP behind after a stop:
+    if it has not ended :data:`STOP_GRACE` s after the stop, the last accepted iterate is
+    returned at once (``abandoned``), and the worker releases ``lock`` when FATROP ends, so
+    that no other solve of this library starts before (its guard keeps every evaluation
+    failing until then). Without ``lock`` the call waits for FATROP's end."""
     guard.reset(deadline)
     box: dict[str, Any] = {}
+    handover = threading.Lock()
 
     def work() -> None:
         try:
             box["res"] = solver(**args)
         except RuntimeError as exc:  # an evaluation refused by the guard, or FATROP failed
             box["error"] = str(exc)
+        finally:
+            with handover:
+                box["finished"] = True
+                release = box.get("abandoned", False)
+            if release and lock is not None:
+                lock.release()
 
     th = threading.Thread(target=work, name="fieldplan-fatrop", daemon=True)
     th.start()
     seen = 0
+    stopped_at: float | None = None
     while th.is_alive():
         th.join(0.001)
         if should_stop is not None and should_stop():
@@ -607,6 +631,18 @@ def run_fatrop(
         if on_iteration is not None and it > seen:
             seen = it
             on_iteration(it, guard.last_x())
+        if guard.stop.value and stopped_at is None:
+            stopped_at = time.monotonic()
+        if lock is not None and stopped_at is not None and \
+                time.monotonic() - stopped_at > STOP_GRACE:
+            with handover:
+                if not box.get("finished"):
+                    box["abandoned"] = True
+            if box.get("abandoned"):
+                why = int(guard.stop.value)
+                status = "Maximum_WallTime_Exceeded" if why == 2 else "User_Requested_Stop"
+                w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
+                return FatropSolve(w, status, int(guard.iterations.value), {}, abandoned=True)
     stats = dict(solver.stats())
     iters = int(stats.get("iter_count", guard.iterations.value))
     why = int(guard.stop.value)
@@ -705,12 +741,22 @@ def solve_fatrop(
         progress(Progress(it, obj, tr.violation(z), time.perf_counter() - start))
 
     args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": pv}
-    with _LIBRARY_LOCKS.setdefault(str(lib.path), threading.Lock()):
+    lock = _LIBRARY_LOCKS.setdefault(str(lib.path), threading.Lock())
+    wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
+    if not lock.acquire(timeout=wait):  # an earlier, stopped solve has not ended in time
+        z0 = np.clip(w0, lbw, ubw)[inverse]
+        extra["fatrop_status"] = "Maximum_WallTime_Exceeded"
+        return z0, "Maximum_WallTime_Exceeded", 0, extra
+    res = None
+    try:
         res = run_fatrop(
             solver, guard, args, deadline=deadline,
             on_iteration=on_iteration if progress is not None else None,
-            should_stop=should_stop, max_iter=scenario.plan.max_iter,
+            should_stop=should_stop, max_iter=scenario.plan.max_iter, lock=lock,
         )
+    finally:
+        if res is None or not res.abandoned:  # else FATROP's thread releases it at its end
+            lock.release()
     fst = res.stats.get("fatrop", {}) if isinstance(res.stats.get("fatrop"), dict) else {}
     extra["fatrop_time"] = {
         "search_direction": float(fst.get("compute_sd_time", math.nan)),
