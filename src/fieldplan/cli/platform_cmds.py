@@ -67,6 +67,8 @@ def register(subparsers: Any) -> None:
                    help="unevenness of the light, relative (default 0.2)")
     s.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="wait at most S s for a controller (default 60)")
+    s.add_argument("--realtime", action="store_true",
+                   help="run the plant's loop under real-time scheduling (SCHED_FIFO)")
     s.set_defaults(func=run_serve)
 
     e = subparsers.add_parser(
@@ -87,6 +89,11 @@ def register(subparsers: Any) -> None:
     e.add_argument("--delay-compensation", type=int, default=1, metavar="N",
                    help="samples of camera delay the controller predicts over (default 1)")
     e.add_argument("--no-observer", action="store_true", help="no disturbance observer")
+    e.add_argument("--settle", type=float, default=0.0, metavar="S",
+                   help="keep running S s past the plan's end, holding its goals (as "
+                   "fieldplan track --settle; default 0)")
+    e.add_argument("--realtime", action="store_true",
+                   help="run the control loop under real-time scheduling (SCHED_FIFO)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress")
     e.set_defaults(func=run_execute)
 
@@ -183,6 +190,10 @@ def run_serve(args: argparse.Namespace) -> int:
         sock = listen(host, port)
     except OSError as exc:
         raise InputError("--listen", None, f"cannot listen on {args.listen}: {exc}") from None
+    if args.realtime:
+        from ..platform.realtime import SERVE_PRIORITY, set_realtime
+
+        print(f"fieldplan platform: {set_realtime(SERVE_PRIORITY)}", file=sys.stderr)
     with sock:
         h, p = sock.getsockname()[:2]
         print(f"fieldplan platform: listening on {h}:{p}", file=sys.stderr, flush=True)
@@ -217,7 +228,8 @@ def run_execute(args: argparse.Namespace) -> int:
             controller=ControllerSettings(
                 delay_compensation=args.delay_compensation,
                 disturbance_observer=not args.no_observer,
-            )
+            ),
+            settle=args.settle,
         )
         es = ExecuteSettings(max_missing=args.max_missing, frame_wait=args.frame_wait)
     except ValueError as exc:
@@ -226,6 +238,10 @@ def run_execute(args: argparse.Namespace) -> int:
         ex = Executor(plan, settings, es)
     except ValueError as exc:
         raise InputError(args.plan, "scenario", str(exc)) from None
+    if args.realtime:
+        from ..platform.realtime import EXECUTE_PRIORITY, set_realtime
+
+        print(set_realtime(EXECUTE_PRIORITY), file=sys.stderr)
     try:
         rec = ex.run(host, port)
     except PlatformMismatch as exc:
@@ -248,7 +264,8 @@ def run_execute(args: argparse.Namespace) -> int:
     print(f"status: {rec.status}" + (f" ({rec.reason})" if rec.reason else ""))
     print(f"steps: {t['steps']}, missed deadlines {t['missed_deadlines']}, "
           f"bridged samples {doc['metrics']['bridged_samples']}, faults {len(rec.faults)}")
-    print(f"compute: {fmt(t['compute_ms'])}")
+    print(f"compute: {fmt(t['compute_ms'])} (frame in to command ready)")
+    print(f"send:    {fmt(t['send_ms'])}")
     if t["camera_ms"]["median"] is not None:
         print(f"camera:  {fmt(t['camera_ms'])}")
     print(f"jitter:  {fmt(t['jitter_ms'])}")

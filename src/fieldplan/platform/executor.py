@@ -21,6 +21,7 @@ and the reaction to it, and the loop's timing; it is written atomically, also af
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import socket
@@ -35,7 +36,7 @@ from ..files import atomic_write_text
 from ..plan import Plan
 from ..tracking.run import nrmse
 from ..tracking.settings import TrackSettings
-from ..tracking.tracker import Tracker
+from ..tracking.tracker import Tracker, extended_reference
 from .protocol import (
     Connection,
     ConnectionClosed,
@@ -157,6 +158,7 @@ class Execution:
     commands: list[dict[str, Any]] = field(default_factory=list)
     faults: list[dict[str, Any]] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
+    send: list[float] = field(default_factory=list)
     sent_at: list[float] = field(default_factory=list)
     lateness: list[float] = field(default_factory=list)
     camera: list[float] = field(default_factory=list)
@@ -203,7 +205,9 @@ class Executor:
         self.tracker = Tracker(plan, settings or TrackSettings())
         self.execute_settings = execute or ExecuteSettings()
         self.camera = camera
-        n, m, two_d = plan.states.shape
+        #: the reference of the whole run: the plan, then ``settings.settle`` s holding its goals
+        self.reference = extended_reference(plan, self.tracker.settings.settle)[0]
+        n, m, two_d = self.reference.shape
         self.measured = np.full((n, m, two_d // 2), math.nan)
         self.bridged = np.zeros((n, m), dtype=bool)
         self.sent = np.full((n - 1, plan.commands.shape[1]), math.nan)
@@ -245,7 +249,6 @@ class Executor:
 
     def _run(self, conn: Connection) -> None:
         es = self.execute_settings
-        rec = self.record
         msg = self._first(conn, Kind.HELLO, es.connect_timeout)
         if msg is None:
             self._stop_record(-1, conn.now(), "no hello", "no HELLO from the platform in time")
@@ -258,21 +261,49 @@ class Executor:
         if hello.image_size != (0, 0) and hasattr(self.camera, "warm_up"):
             self.camera.warm_up()
         lo, hi = bounds(self.tracker, hello)
-        n = self.plan.states.shape[0]
-        ts = self.plan.sample_time
+        n = self.reference.shape[0]
         # built before START (the observer's Riccati equations take ~25 ms per object),
         # restarted at the first frame
         ctl = self.tracker.controller(self.plan.states[0][:, 0::2])
-        conn.send(Kind.START, encode_start(n - 1))
-        first = self._first_frame(conn, es.connect_timeout)
-        if first is None:
-            self._safe_stop(conn, 0, hello, "no first frame with every object seen")
-            return
-        # the loop's clock: the platform's frame times plus the smallest transit seen (frame
-        # 0's first, lowered by any frame that comes quicker; a late frame never raises it)
-        self._offset = min(self._offset, first[3] - first[4])
+        # no garbage collection from START to the end: a collection would stop the loop for
+        # as long as it takes to walk the objects the growing record holds; what was made
+        # before is frozen (never walked again), what the run makes is collected after it
+        enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            conn.send(Kind.START, encode_start(n - 1))
+            first = self._first_frame(conn, es.connect_timeout)
+            if first is None:
+                self._safe_stop(conn, 0, hello, "no first frame with every object seen")
+                return
+            # the loop's clock: the platform's frame times plus the smallest transit seen
+            # (frame 0's first, lowered by any frame that comes quicker; a late frame never
+            # raises it)
+            self._offset = min(self._offset, first[3] - first[4])
+            ctl.restart(first[0])
+            self._loop(conn, hello, ctl, first, lo, hi)
+        finally:
+            gc.unfreeze()
+            if enabled:
+                gc.enable()
+
+    def _loop(
+        self,
+        conn: Connection,
+        hello: Hello,
+        ctl: Any,
+        first: tuple[np.ndarray, np.ndarray, int, float, float],
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
+        """Steps ``0 .. n-2`` and the final frame (see the module docstring)."""
+        es = self.execute_settings
+        rec = self.record
+        n = self.reference.shape[0]
+        ts = self.plan.sample_time
         p0 = first[0]
-        ctl.restart(p0)
         missing = np.zeros(len(p0), dtype=int)
         pending: tuple[np.ndarray, np.ndarray, int, float, float] | None = first
         for k in range(n - 1):
@@ -310,20 +341,24 @@ class Executor:
                 return
             self.measured[k] = p
             v = guard(ctl.step(k, p), lo, hi)
-            self._guess = ctl.predicted_measurement()
             if v is None:
                 self._safe_stop(conn, k, hello, "the controller gave a command that is not finite")
                 return
+            payload = encode_commands(v)
+            ready = time.monotonic()  # the compute ends here: the command is ready to go
             try:
-                conn.send(Kind.COMMAND, encode_commands(v), seq=k)
+                conn.send(Kind.COMMAND, payload, seq=k)
             except ConnectionClosed as exc:
                 self._lost(conn, k, str(exc))
                 return
             end = time.monotonic()
             self.sent[k] = v
             rec.commands.append({"seq": k, "time": conn.now(), "values": v.tolist()})
-            rec.compute.append(end - begin)
+            rec.compute.append(ready - begin)
+            rec.send.append(end - ready)
             rec.sent_at.append(end - due)
+            if self.camera is not None:  # where the camera looks next
+                self._guess = ctl.predicted_measurement()
         # the final frame, for the record; then STOP
         got = self._frame_for(conn, n - 1, self._offset + (n - 1 + es.frame_wait) * ts, pending)
         if got is not False and got[0] is not None:  # type: ignore[index]
@@ -459,6 +494,8 @@ class Executor:
         rec = self.record
         plan = self.plan
         ts = plan.sample_time
+        reference = self.reference
+        extra = len(reference) - len(plan.times)  # the settling samples
         compute = np.asarray(rec.compute)
         sent = np.asarray(rec.sent_at)
         periods = np.diff(np.asarray([c["time"] for c in rec.commands[: len(rec.compute)]]))
@@ -468,7 +505,7 @@ class Executor:
         steps = min(done + 1, len(self.measured))
         used = self.measured[:steps]
         ok = np.all(np.isfinite(used), axis=(1, 2))
-        ref = plan.states[:steps][ok]
+        ref = reference[:steps][ok]
         meas = np.zeros(ref.shape)
         meas[..., 0::2] = used[ok]
         size = self.tracker.scenario.platform.size
@@ -478,8 +515,10 @@ class Executor:
             "reason": rec.reason,
             "stop_step": rec.stop_step,
             "sample_time": ts,
-            "times": plan.times.tolist(),
-            "reference": plan.states.tolist(),
+            "times": np.concatenate([plan.times, plan.times[-1] + ts * np.arange(1, extra + 1)])
+            .tolist(),
+            "plan_samples": int(plan.states.shape[0]),
+            "reference": reference.tolist(),
             "measured": _nan_list(self.measured),
             "bridged": self.bridged.astype(int).tolist(),
             "commands": _nan_list(self.sent),
@@ -489,10 +528,17 @@ class Executor:
             "timing": {
                 "steps": done,
                 "compute_ms": _ms(_stats(compute)),
+                "send_ms": _ms(_stats(np.asarray(rec.send))),
                 "camera_ms": _ms(_stats(np.asarray(rec.camera))),
                 "jitter_ms": _ms(_stats(jitter)),
                 "command_after_due_ms": _ms(_stats(sent)),
                 "missed_deadlines": int(np.count_nonzero(sent > deadline)),
+                "per_step_ms": {
+                    "frame_after_due": (1e3 * np.asarray(rec.lateness)).tolist(),
+                    "compute": (1e3 * compute).tolist(),
+                    "send": (1e3 * np.asarray(rec.send)).tolist(),
+                    "command_after_due": (1e3 * sent).tolist(),
+                },
             },
             "metrics": {
                 "measured_nrmse": nrmse(ref, meas, size).tolist() if len(ref) else [],

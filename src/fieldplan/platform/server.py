@@ -22,6 +22,7 @@ generator (``seed``), so that the plant's draws are those of ``fieldplan track``
 
 from __future__ import annotations
 
+import gc
 import heapq
 import math
 import socket
@@ -287,6 +288,20 @@ class StandIn:
         if steps is None:
             rec.end = "no start"
             return
+        # no garbage collection while the plant runs in real time (as in the executor)
+        enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            self._steps(conn, rec, steps)
+        finally:
+            gc.unfreeze()
+            if enabled:
+                gc.enable()
+
+    def _steps(self, conn: Connection, rec: StandInRecord, steps: int) -> None:
+        """Samples ``0 .. steps`` in wall-clock time (see the module docstring)."""
         plant = SimulatedPlatform(
             self.scenario, self.sample_time, self.plant, seed=self.seed, model=self.model
         )

@@ -155,6 +155,26 @@ class ScaledField:
         return float(self.factor[j]) * np.asarray(self.base.gains(j, position))
 
 
+class MonopoleForces:
+    """``(M, D)`` forces of a :class:`~fieldplan.model.MonopoleField` on every object, for a
+    plant that evaluates them thousands of times a second: eq. (19) summed per axis over the
+    coils without forming the ``(M, A, D)`` gains (the same sum as ``field_forces``, in
+    another order of the additions: the results agree to rounding, ~1e-16 relative)."""
+
+    def __init__(self, field: MonopoleField) -> None:
+        self._coils = np.ascontiguousarray(np.asarray(field.actuators.positions, float).T)
+        m = max(np.size(field.c), np.size(field.b))
+        self._c = np.broadcast_to(np.asarray(field.c, float), (m,))[:, None].copy()
+        self._b2 = (np.broadcast_to(np.asarray(field.b, float), (m,)) ** 2)[:, None].copy()
+
+    def __call__(self, positions: np.ndarray, command: np.ndarray) -> np.ndarray:
+        d = self._coils[:, None, :] - positions.T[:, :, None]  # (D, M, A)
+        r2 = np.einsum("dma,dma->ma", d, d)
+        r2 += self._b2
+        w = (self._c * command[None, :]) / (r2 * r2 * r2)
+        return np.einsum("dma,ma->md", d, w)
+
+
 def field_forces(field: Any, positions: np.ndarray, command: np.ndarray) -> np.ndarray:
     """``(M, D)`` forces of ``field`` on every object at ``positions (M, D)``, N.
 
@@ -264,6 +284,13 @@ class SimulatedPlatform:
         self._drag = np.where(self._overdamped, 0.0, gamma * (1.0 + mm.drag) + mm.damping)
         self._gamma = np.where(self._overdamped, gamma, 1.0)
         self._mass_div = np.where(self._overdamped, 1.0, self.effective_mass)
+        self._has_drag = bool(np.any(self._drag))
+        #: the plant's forces ``(M, D)`` at positions ``(M, D)`` under a command ``(A,)``
+        self._forces: Any = (
+            MonopoleForces(self.field)
+            if isinstance(self.field, MonopoleField)
+            else (lambda p, v: field_forces(self.field, p, v))
+        )
         self.lower, self.upper = scenario.center_bounds()
         self.obstacles = tuple(scenario.obstacles)
         self.command_bounds = (model.actuators.lower, model.actuators.upper)
@@ -280,6 +307,8 @@ class SimulatedPlatform:
         self.obstacle_contacts: list[ObstacleContact] = []
         self.wall_hits = 0
         self._touching = np.zeros((m, m), dtype=bool)
+        self._pairs = np.tril_indices(m, -1)  # (k, i), k > i, in the row-major order
+        self._reach = (self.radii[:, None] + self.radii[None, :])[self._pairs]
         self._on_obstacle = np.zeros((m, len(self.obstacles)), dtype=bool)
         self._od_velocity = np.zeros((m, self.dim))
         self.min_clearance = math.inf
@@ -338,10 +367,10 @@ class SimulatedPlatform:
         self, p: np.ndarray, vel: np.ndarray, v: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(p', vel')`` of every body under the held command ``v``."""
-        force = field_forces(self.field, p, v)
+        force = self._forces(p, v)
         if self.disturbances.has_drift:
             force = force + self.disturbances.drift
-        if np.any(self._drag):
+        if self._has_drag:
             force = force - self._drag[:, None] * vel
         acc = force / self._mass_div[:, None]
         if not self._any_overdamped:
@@ -415,21 +444,23 @@ class SimulatedPlatform:
         if m < 2:
             return
         p = self.state[:, 0::2]
-        diff = p[:, None, :] - p[None, :, :]
-        dist = np.sqrt(np.sum(diff * diff, axis=2))
-        reach = self.radii[:, None] + self.radii[None, :]
-        gap = dist - reach
-        iu = np.tril_indices(m, -1)
-        self.min_clearance = min(self.min_clearance, float(gap[iu].min()))
-        touching = gap <= 0
-        np.fill_diagonal(touching, False)
-        if not touching.any():
-            self._touching[:] = False
+        rows, cols = self._pairs
+        diff = p[rows] - p[cols]
+        dist = np.sqrt(np.einsum("nd,nd->n", diff, diff))
+        gap = dist - self._reach
+        self.min_clearance = min(self.min_clearance, float(gap.min()))
+        hit = gap <= 0
+        if not hit.any():
+            if self._touching.any():
+                self._touching[:] = False
             return
-        for k, i in zip(*np.nonzero(np.tril(touching, -1)), strict=True):
-            speed = self._collide(int(k), int(i), dist[k, i])
+        touching = np.zeros((m, m), dtype=bool)
+        for n in np.flatnonzero(hit):
+            k, i = int(rows[n]), int(cols[n])
+            touching[k, i] = True
+            speed = self._collide(k, i, float(dist[n]))
             if count and not self._touching[k, i]:
-                self.contacts.append(Contact(time=self.time, pair=(int(k), int(i)), speed=speed))
+                self.contacts.append(Contact(time=self.time, pair=(k, i), speed=speed))
         self._touching = touching | touching.T
 
     def _collide(self, k: int, i: int, dist: float) -> float:
