@@ -112,6 +112,11 @@ def register(subparsers: Any) -> None:
                    help="one c and b per object (auto: where the data allow)")
     c.add_argument("--delay", type=int, default=None, metavar="N",
                    help="camera delay of the run, samples (default: from the run file)")
+    c.add_argument("--window", type=int, default=20, metavar="N",
+                   help="samples per shooting window of the first fit (default 20)")
+    c.add_argument("--longest-window", type=int, default=80, metavar="N",
+                   help="the fit is repeated over windows twice as long up to N samples, "
+                   "each started from the one before (default 80)")
     c.set_defaults(func=run_calibrate)
 
 
@@ -286,7 +291,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
         raise InputError(args.output, None, "-o needs a file ending in .toml")
     scenario = _scenario(args.scenario)
     data = recorded_run(read_json(args.run), args.run, delay=args.delay)
-    fit = calibrate(data, scenario, per_object=args.per_object)
+    def progress(window: int, fit: Any) -> None:
+        print(f"windows of {window} samples: c {fit.c[0]:.5e}, b {1e3 * fit.b[0]:.3f} mm, "
+              f"damping {fit.damping:.5f} N s/m, residual RMS {1e3 * fit.rms:.3f} mm",
+              file=sys.stderr, flush=True)
+
+    fit = calibrate(data, scenario, per_object=args.per_object, window=args.window,
+                    longest=args.longest_window, progress=progress)
     print(fit.report())
     doc = calibrated_document(scenario, fit)
     write_scenario_toml(doc, out, header=fit.header(args.run))

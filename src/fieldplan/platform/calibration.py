@@ -22,7 +22,7 @@ and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,8 @@ from ..scenario import Scenario
 
 #: Relative standard deviation under which a per-object constant counts as identified.
 IDENTIFIABLE = 0.01
+#: Most residual evaluations of one fit (one window length).
+MAX_NFEV = 200
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,9 @@ class Calibration:
     samples
         Position samples used.
     cost, nfev, status
-        ``least_squares``' final cost, evaluations and status.
+        ``least_squares``' final cost, evaluations and status (of the last fit).
+    windows
+        The shooting window lengths fitted in turn, samples.
     """
 
     c: np.ndarray
@@ -111,6 +115,7 @@ class Calibration:
     cost: float
     nfev: int
     status: int
+    windows: tuple[int, ...] = ()
 
     def report(self) -> str:
         """A table of the fit."""
@@ -130,6 +135,8 @@ class Calibration:
             f"{'one c, b per object' if self.per_object else 'one c, b for all objects'}; "
             f"residual RMS {1e3 * self.rms:.3f} mm, p99 {1e3 * self.residuals_p99:.3f} mm over "
             f"{self.samples} positions; {self.nfev} evaluations"
+            + (f"; shooting windows of {', '.join(map(str, self.windows))} samples in turn"
+               if self.windows else "")
         )
         return "\n".join(lines)
 
@@ -166,6 +173,7 @@ class _Problem:
     """
 
     actuators: ActuatorArray
+    _coils: np.ndarray  # (D, A) actuator positions
     c0: np.ndarray  # (M,) nominal c
     b0: np.ndarray  # (M,) nominal b
     me: np.ndarray  # (M,) effective masses
@@ -183,13 +191,19 @@ class _Problem:
     x0: np.ndarray  # (B * 2D,) initial window states
 
     def __init__(
-        self, run: RecordedRun, scenario: Scenario, per_object: bool, window: int
+        self,
+        run: RecordedRun,
+        scenario: Scenario,
+        per_object: bool,
+        window: int,
+        init: dict[tuple[int, int], np.ndarray] | None = None,
     ) -> None:
         model = build_model(scenario)
         field = model.field
         if not isinstance(field, MonopoleField):
             raise InputError(scenario.source, "field.model", "calibration fits the monopole only")
         self.actuators = field.actuators
+        self._coils = np.ascontiguousarray(np.asarray(field.actuators.positions, float).T)
         self.c0 = np.broadcast_to(np.asarray(field.c, float), (scenario.n_objects,)).copy()
         self.b0 = np.broadcast_to(np.asarray(field.b, float), (scenario.n_objects,)).copy()
         self.me = model.effective_masses()
@@ -224,6 +238,10 @@ class _Problem:
         p0 = self.target[:, 0]
         p1 = np.where(self.mask[:, 2:3], self.target[:, 2], p0)
         x0 = np.concatenate([p0, (p1 - p0) / (2 * self.ts)], axis=1)
+        if init:  # window states known from a fit over shorter windows
+            for k, key in enumerate(zip(self.objs.tolist(), self.starts.tolist(), strict=True)):
+                if key in init:
+                    x0[k] = init[key]
         self.x0 = x0.ravel()
 
     def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
@@ -238,23 +256,28 @@ class _Problem:
     def simulate(self, theta: np.ndarray) -> np.ndarray:
         """``(B, W+1, D)`` positions of every window."""
         c, b, damp, states = self.unpack(theta)
-        field = MonopoleField(actuators=self.actuators, c=c, b=b)
         me = self.me[self.objs][:, None]
         dim, ts = self.dim, self.ts
         p, vel = states[:, :dim].copy(), states[:, dim:].copy()
         out = np.empty((len(p), self.window + 1, dim))
         out[:, 0] = p
 
-        def acc(q: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-            f = np.einsum("bad,ba->bd", field.all_gains(q), v)
+        coils = self._coils  # (D, A)
+        cw = c[:, None, None] * self.v  # (B, W, A): c times the command of every window and step
+        b2 = (b * b)[:, None]
+
+        def acc(q: np.ndarray, u: np.ndarray, i: int) -> np.ndarray:
+            # eq. (19) summed per axis, without forming the (B, A, D) gains
+            d = coils[:, None, :] - q.T[:, :, None]  # (D, B, A)
+            r2 = np.einsum("dba,dba->ba", d, d) + b2
+            f = np.einsum("dba,ba->bd", d, cw[:, i] / (r2 * r2 * r2))
             return (f - damp * u) / me
 
         for i in range(self.window):
-            v = self.v[:, i]
-            k1p, k1v = vel, acc(p, vel, v)
-            k2p, k2v = vel + 0.5 * ts * k1v, acc(p + 0.5 * ts * k1p, vel + 0.5 * ts * k1v, v)
-            k3p, k3v = vel + 0.5 * ts * k2v, acc(p + 0.5 * ts * k2p, vel + 0.5 * ts * k2v, v)
-            k4p, k4v = vel + ts * k3v, acc(p + ts * k3p, vel + ts * k3v, v)
+            k1p, k1v = vel, acc(p, vel, i)
+            k2p, k2v = vel + 0.5 * ts * k1v, acc(p + 0.5 * ts * k1p, vel + 0.5 * ts * k1v, i)
+            k3p, k3v = vel + 0.5 * ts * k2v, acc(p + 0.5 * ts * k2p, vel + 0.5 * ts * k2v, i)
+            k4p, k4v = vel + ts * k3v, acc(p + ts * k3p, vel + ts * k3v, i)
             p = p + ts / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
             vel = vel + ts / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
             out[:, i + 1] = p
@@ -281,10 +304,32 @@ class _Problem:
         return s
 
 
-def _fit(problem: _Problem) -> tuple[Any, np.ndarray]:
+def _window_states(
+    problem: _Problem, theta: np.ndarray, every: int
+) -> dict[tuple[int, int], np.ndarray]:
+    """The fitted state of each object at every ``every`` samples: the start of a window, or a
+    sample within one (simulated from its start), keyed ``(object, sample)``."""
+    c, b, damp, states = problem.unpack(theta)
+    del c, b, damp
+    dim = problem.dim
+    out: dict[tuple[int, int], np.ndarray] = {}
+    sim = problem.simulate(theta)
+    for k, (j, s0) in enumerate(zip(problem.objs.tolist(), problem.starts.tolist(), strict=True)):
+        out[(j, s0)] = states[k]
+        for i in range(1, problem.window):
+            if (s0 + i) % every == 0:
+                # position from the simulation, velocity by a central difference of it
+                vel = (sim[k, i + 1] - sim[k, i - 1]) / (2 * problem.ts)
+                out[(j, s0 + i)] = np.concatenate([sim[k, i, :dim], vel])
+    return out
+
+
+def _fit(problem: _Problem, phys0: np.ndarray | None = None) -> tuple[Any, np.ndarray]:
     from scipy.optimize import least_squares
 
-    theta0 = np.concatenate([np.zeros(problem.n_phys), problem.x0])
+    theta0 = np.concatenate(
+        [np.zeros(problem.n_phys) if phys0 is None else phys0, problem.x0]
+    )
     lo = np.full(theta0.size, -np.inf)
     hi = np.full(theta0.size, np.inf)
     g = problem.n_groups
@@ -299,9 +344,9 @@ def _fit(problem: _Problem) -> tuple[Any, np.ndarray]:
         bounds=(lo, hi),
         x_scale=scale,
         method="trf",
-        xtol=1e-10,
-        ftol=1e-12,
-        max_nfev=200,
+        xtol=1e-8,
+        ftol=1e-8,
+        max_nfev=MAX_NFEV,
     )
     jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     n = int(problem.mask.sum()) * problem.dim
@@ -311,8 +356,46 @@ def _fit(problem: _Problem) -> tuple[Any, np.ndarray]:
     return res, np.sqrt(np.clip(np.diag(cov)[: problem.n_phys], 0.0, None))
 
 
+def _fit_windows(
+    run: RecordedRun, scenario: Scenario, per_object: bool, windows: tuple[int, ...],
+    trace: Any = None,
+) -> tuple[_Problem, Any, np.ndarray]:
+    """Fit over shooting windows of ``windows[0]`` samples, then again over each longer
+    length of ``windows`` in turn, every fit started from the one before (its constants, and
+    its states at the new windows' starts)."""
+    problem = _Problem(run, scenario, per_object, windows[0])
+    res, std = _fit(problem)
+    if trace is not None:
+        trace(problem, res, std)
+    for w in windows[1:]:
+        init = _window_states(problem, res.x, w)
+        problem = _Problem(run, scenario, per_object, w, init=init)
+        res, std = _fit(problem, res.x[: problem.n_phys])
+        if trace is not None:
+            trace(problem, res, std)
+    return problem, res, std
+
+
+def window_lengths(window: int, longest: int) -> tuple[int, ...]:
+    """``window``, doubled while it stays within ``longest`` (and ``longest`` itself last)."""
+    if window < 2 or longest < window:
+        raise InputError("--window", None, f"needs 2 <= window <= longest, got {window}, "
+                         f"{longest}")
+    out = [window]
+    while 2 * out[-1] <= longest:
+        out.append(2 * out[-1])
+    if out[-1] != longest:
+        out.append(longest)
+    return tuple(out)
+
+
 def calibrate(
-    run: RecordedRun, scenario: Scenario, per_object: str = "auto", window: int = 20
+    run: RecordedRun,
+    scenario: Scenario,
+    per_object: str = "auto",
+    window: int = 20,
+    longest: int = 80,
+    progress: Any = None,
 ) -> Calibration:
     """Fit ``c``, ``b`` and a viscous damping to ``run`` (see the module docstring).
 
@@ -324,20 +407,36 @@ def calibrate(
         The nominal scenario (its actuators, masses and the starting constants).
     per_object
         ``"yes"``, ``"no"`` or ``"auto"`` (per object where the data identify them).
-    window
-        Samples per shooting window.
+    window, longest
+        Samples per shooting window of the first fit and of the last: the fit is repeated
+        over windows twice as long in turn (:func:`window_lengths`), each started from the
+        one before.
+    progress
+        Called as ``progress(window, calibration_so_far)`` after each window length.
     """
     if per_object not in ("auto", "yes", "no"):
         raise InputError("--per-object", None, f"must be auto, yes or no, not {per_object!r}")
-    problem = _Problem(run, scenario, per_object != "no", window)
-    res, std = _fit(problem)
+    windows = window_lengths(window, longest)
+    # no longer than the run allows (a short run keeps the lengths that fit it)
+    span = len(run.measured) - 1 - run.delay
+    windows = tuple(w for w in windows if w <= span) or windows[:1]
+
+    def trace(problem: _Problem, res: Any, std: np.ndarray) -> None:
+        if progress is not None:
+            progress(problem.window, _result(problem, scenario, res, std))
+
+    problem, res, std = _fit_windows(run, scenario, per_object != "no", windows, trace)
     g = problem.n_groups
     if per_object == "auto":
         rel = np.concatenate([std[:g] / (1 + res.x[:g]), std[g : 2 * g] / (1 + res.x[g : 2 * g])])
         if not np.all(rel < IDENTIFIABLE):
-            problem = _Problem(run, scenario, False, window)
-            res, std = _fit(problem)
-            g = 1
+            problem, res, std = _fit_windows(run, scenario, False, windows, trace)
+    return replace(_result(problem, scenario, res, std), windows=windows)
+
+
+def _result(problem: _Problem, scenario: Scenario, res: Any, std: np.ndarray) -> Calibration:
+    """The :class:`Calibration` of one fit."""
+    g = problem.n_groups
     m = scenario.n_objects
     grp = np.arange(m) if problem.per_object else np.zeros(m, dtype=int)
     gamma, beta = res.x[:g], res.x[g : 2 * g]
