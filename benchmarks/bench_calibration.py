@@ -7,8 +7,9 @@ nominal scenario, tracked on the same plant with the same seeds.
    c, b is the truth) and calibrate (``fieldplan calibrate --per-object no``);
 3. plan the calibrated scenario; track both plans on the same plant (for the calibrated plan
    the mismatch is the plant's constants over the calibrated ones) with the same seeds;
-4. calibrate again from ``--repeats`` runs of the nominal plan together (seeds 0..K-1; the
-   runs are joined with a gap the shooting windows never span)::
+4. calibrate each of ``--repeats`` runs of the nominal plan (seeds 0..K-1) on its own: the
+   error against the truth at each window length (20, 40, 80 samples), its spread over the
+   seeds beside the stated standard deviation::
 
     python benchmarks/bench_calibration.py [--scenario examples/rearrange8.toml] [--runs 8]
         [--repeats 4] [--out out/calibration]
@@ -21,6 +22,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -88,26 +90,34 @@ def main() -> int:
               + " ".join(extra))
         print(f"  fieldplan track {calibrated} --mismatch {spec_cal} --runs {args.runs} "
               + " ".join(extra))
-    # repeated runs, joined
-    from fieldplan.platform.calibration import RecordedRun, calibrate, recorded_run
+    # one calibration per seed: the spread over seeds against the stated uncertainty; the
+    # first window length (20 samples) alone is the fit as it was before the longer windows
+    from fieldplan.platform.calibration import calibrate, recorded_run
 
-    window = 20
-    ms: list[np.ndarray] = []
-    cs: list[np.ndarray] = []
+    rows = []
     for seed in range(args.repeats):
         path = out / f"repeat{seed}.json"
         cli("track", str(nominal), "-o", str(path), "--mismatch", spec_nom, "--seed", str(seed))
         run = recorded_run(json.loads(path.read_text()), str(path))
-        a = run.commands.shape[1]
-        # this run, one command row of NaN (commands: N-1 rows), a gap no window spans
-        ms += [run.measured, np.full((window + 2,) + run.measured.shape[1:], np.nan)]
-        cs += [run.commands, np.full((window + 3, a), np.nan)]
-        joined = RecordedRun(np.vstack(ms), np.vstack(cs)[:-1], run.sample_time, run.delay)
-        fit = calibrate(joined, sc0, per_object="no", window=window)
-        print(f"{seed + 1} run(s) joined: c {fit.c[0] / sc0.field.c - 1:+.2%} "
-              f"+- {fit.c_std[0] / sc0.field.c:.2%}, b {fit.b[0] / sc0.field.b - 1:+.2%} "
-              f"+- {fit.b_std[0] / sc0.field.b:.2%}, damping {fit.damping:.4f} N s/m, "
-              f"rms {1e3 * fit.rms:.3f} mm", flush=True)
+        stages: dict[int, Any] = {}
+        fit = calibrate(run, sc0, per_object="no",
+                        progress=lambda w, f: stages.setdefault(w, f))
+        for w, f in sorted(stages.items()):
+            ec = f.c[0] / c_true - 1
+            eb = f.b[0] / b_true - 1
+            print(f"seed {seed}, windows of {w}: c {ec:+.2%} of the truth "
+                  f"(+- {f.c_std[0] / c_true:.2%}), b {eb:+.2%} "
+                  f"(+- {f.b_std[0] / b_true:.2%}), damping {f.damping:.4f} N s/m, "
+                  f"rms {1e3 * f.rms:.3f} mm", flush=True)
+            rows.append((seed, w, ec, eb))
+        del fit
+    for w in sorted({r[1] for r in rows}):
+        ec = np.array([r[2] for r in rows if r[1] == w])
+        eb = np.array([r[3] for r in rows if r[1] == w])
+        print(f"windows of {w}, {len(ec)} seeds: c {ec.mean():+.2%} of the truth (spread "
+              f"{ec.std(ddof=1) if len(ec) > 1 else 0:.2%}, worst {ec[np.argmax(abs(ec))]:+.2%}), "
+              f"b {eb.mean():+.2%} (spread {eb.std(ddof=1) if len(eb) > 1 else 0:.2%}, worst "
+              f"{eb[np.argmax(abs(eb))]:+.2%})")
     return 0
 
 
