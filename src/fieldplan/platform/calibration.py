@@ -19,24 +19,25 @@ its constants, and its states at the new windows' starts (:func:`window_lengths`
 :func:`_window_states`). Why, measured on the eight-ball run of
 ``benchmarks/bench_calibration.py`` (c +5 %, b +2 %, damping 0.01 N s/m, rolling 0.002,
 0.2 mm camera noise, one sample of delay): over 20-sample windows alone c came out 2-6 %
-above the truth (b within 0.2 %), with or without the rolling resistance, with 200 or 1500
+above the truth (b within 0.3 %), with or without the rolling resistance, with 200 or 1500
 evaluations, and also with the noise added to a noise-free closed-loop run afterwards (so
-not through the feedback); without noise it was exact. A 20-sample window fixes its own
-initial position and velocity from 21 noisy positions, and the force over 0.2 s moves a
-ball only millimetres: c is poorly separated from the window states (stated deviation
-1.4 %) and the noisy fit settles above it. Over 80-sample windows c came within 0.5-1.2 %
-of the truth and b within 0.2 % (stated deviation 0.28 % and 0.05 %). Windows of 120 or 160
-samples do not fit from any start tried (a simulation over 1.2 s from one state drifts off:
-residuals of 3-8 mm), hence the continuation and the default of 80. The viscous damping
-also takes up the unmodelled rolling resistance (0.0107 fitted for 0.0100 with rolling,
-0.0101 without), which its stated deviation does not show.
+not through the feedback); without noise and rolling resistance it was exact. A 20-sample
+window fixes its own initial position and velocity from 21 noisy positions, and the force
+over 0.2 s moves a ball only millimetres: c is poorly separated from the window states
+(stated deviation 1.3 %) and the noisy fit settles above it. Over 80-sample windows, seeds
+0-3, c came out +0.3 to +2.3 % of the truth (mean +1.1 %, spread 0.9 %) and b within 0.2 %
+(stated deviations 0.3 % and 0.05 %). Windows of 120 or 160 samples did not fit from the
+80-sample fit (a simulation over 1.2 s from one state drifts off: residuals of 3-8 mm),
+hence the continuation and the default of 80. The viscous damping also takes up the
+unmodelled rolling resistance (0.0107 fitted for 0.0100 with rolling, 0.0101 without),
+which its stated deviation does not show.
 
 The uncertainty is the usual linearization: ``cov = s^2 (J^T J)^-1`` with
 ``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution of the longest windows. It
-leaves out what the model does not have (rolling resistance, stiction at rest) and the
-closed loop's feedback of the noise; the benchmark shows the spread over seeds beside it. With ``per_object = "auto"``
-one pair per object is kept only when every object's relative standard deviation of ``c``
-and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
+leaves out what the model does not have (rolling resistance, stiction at rest): the
+benchmark's spread of c over seeds is three times its stated deviation. With
+``per_object = "auto"`` one pair per object is kept only when every object's relative
+standard deviation of ``c`` and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 """
 
 from __future__ import annotations
