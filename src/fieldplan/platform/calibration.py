@@ -34,8 +34,12 @@ which its stated deviation does not show.
 
 The uncertainty is the usual linearization: ``cov = s^2 (J^T J)^-1`` with
 ``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution of the longest windows. It
-leaves out what the model does not have (rolling resistance, stiction at rest): the
-benchmark's spread of c over seeds is three times its stated deviation. With
+leaves out what the model does not have (rolling resistance, stiction at rest) and the
+camera noise fed back through the controller into the commands, which the fit takes as
+known: on closed-loop runs the spread of c over seeds is three times its stated deviation
+and c stays about 1 % high, while on the same runs taken without noise and given the noise
+afterwards the 80-sample fit is unbiased and its deviation right (measured; see the
+README). With
 ``per_object = "auto"`` one pair per object is kept only when every object's relative
 standard deviation of ``c`` and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 """
