@@ -157,7 +157,10 @@ def test_the_image_chain_end_to_end_on_loopback(tmp_path: Path) -> None:
     assert rec["out_of_bounds"] == 0
     # every frame that arrived was found where the plant had the balls (noise and delay 0)
     truth = np.asarray(rec["states"])[:, :, 0::2]
-    got = [f for f in doc["frames"] if f["seq"] < len(truth)]
+    # a frame that came after its step (late: recorded, not used) was searched for where the
+    # balls were predicted for a later step, so its detection says nothing
+    late = {int(f["detail"].split()[1]) for f in doc["faults"] if f["kind"] == "late frame"}
+    got = [f for f in doc["frames"] if f["seq"] < len(truth) and f["seq"] not in late]
     seen = [f for f in got if all(f["valid"])]
     assert len(seen) == len(got) and len(seen) >= 3
     err = [np.max(np.linalg.norm(np.asarray(f["positions"]) - truth[f["seq"]], axis=1))
