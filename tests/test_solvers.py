@@ -77,6 +77,9 @@ def test_auto_picks_the_fastest_that_supports_the_scenario():
     b, why = choose_backend(one)  # measured faster with IPOPT: auto passes FATROP over
     assert b.name == "fast" and "passed over" in why
     assert choose_backend(one, "fatrop")[0].name == "fatrop"  # asked for by name: taken
+    many = problems.border_swap(16, grid=(12, 12), horizon=4.0)  # measured: IPOPT faster
+    b, why = choose_backend(many)
+    assert b.name == "fast" and "more than 8 objects" in why
 
 
 # ------------------------------------------------------------------ FATROP

@@ -99,6 +99,11 @@ _INTEGRATORS = frozenset({"rk4", "euler"})
 #: (loading its set-up solver and starting its thread cost more than the solve); two balls,
 #: N = 201: FATROP 3.7 s, IPOPT 6.6 s.
 FATROP_MIN_OBJECTS = 2
+#: ... and above this many objects: measured (``benchmarks/results/m16``), sixteen balls on
+#: 12 x 12 coils, N = 401: FATROP 131 s (109 iterations, its dense stage blocks of
+#: 208 x 208 cost 0.6 s of linear algebra an iteration; 4.0 GB; the library took 133 s to
+#: compile), IPOPT (fast) 97 s (111 iterations, 1.0 GB).
+FATROP_MAX_OBJECTS = 8
 
 
 @dataclass(frozen=True)
@@ -130,6 +135,8 @@ class FatropBackend:
     def not_preferred(self, scenario: Scenario) -> str | None:
         if scenario.n_objects < FATROP_MIN_OBJECTS:
             return "one object (IPOPT is faster there)"
+        if scenario.n_objects > FATROP_MAX_OBJECTS:
+            return f"more than {FATROP_MAX_OBJECTS} objects (IPOPT is faster there)"
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
