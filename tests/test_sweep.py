@@ -165,9 +165,13 @@ def test_the_sweep_command_line_reports_bad_options_in_one_line(tmp_path, capsys
 
 
 def test_ctrl_c_stops_the_sweep_and_still_writes_the_partial_table(tmp_path):
+    # a shell without job control starts background commands with SIGINT ignored, and
+    # Python then installs no KeyboardInterrupt handler: give the child a terminal's Ctrl-C
     script = textwrap.dedent(f"""
+        import signal
         from fieldplan.sweep import SweepSettings, run_sweep
         if __name__ == "__main__":
+            signal.signal(signal.SIGINT, signal.default_int_handler)
             r = run_sweep(SweepSettings(count=8, out={str(tmp_path)!r}, workers=1,
                                         objects=(2, 2), grid=(4, 4), horizon=1.0,
                                         sample_time=0.05, method={METHOD!r}))
