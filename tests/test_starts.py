@@ -62,8 +62,14 @@ def test_a_second_start_over_its_time_is_dropped(tmp_path, monkeypatch):
 
 
 def test_a_second_start_needs_fatrop_and_several_objects():
+    from fieldplan.initializers import InitialGuess
+
     one = problems.single_ball(sample_time=0.05, method="fatrop")
     assert "two or more objects" in second_start_refused(one)
+    two = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05, method="fatrop")
+    warm = InitialGuess(states=None, commands=None, forces=None, horizon=1.0,
+                        init="warm:rrt", time=0.0)
+    assert "warm start" in second_start_refused(two, warm)
     fast = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05, method="fast")
     assert "FATROP" in second_start_refused(fast)
     lines: list[str] = []

@@ -74,7 +74,7 @@ def plan_with_recovery(
         return plan_scenario(scenario, guess=guess, progress=progress, should_stop=should_stop,
                              deadline=deadline)
 
-    refused = second_start_refused(scenario) if starts > 1 else None
+    refused = second_start_refused(scenario, guess) if starts > 1 else None
     if starts > 1 and refused is None:
         if guess is None:
             guess = make_guess(scenario, build_model(scenario))

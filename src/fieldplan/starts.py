@@ -33,8 +33,11 @@ from .solvers import build_transcription, choose_backend
 GRACE = 1.25
 
 
-def second_start_refused(scenario: Scenario) -> str | None:
-    """Why a second start cannot run beside the first for this scenario, or ``None``."""
+def second_start_refused(scenario: Scenario, guess: InitialGuess | None = None) -> str | None:
+    """Why a second start cannot run beside the first for this scenario (and initial
+    guess), or ``None``."""
+    if guess is not None and guess.init.startswith("warm"):
+        return "a warm start keeps the earlier plan's paths, so there is no other bend to try"
     backend, _why = choose_backend(scenario, scenario.plan.method)
     if backend.name != "fatrop":
         return (f"a second start runs beside the first only with the FATROP method "
