@@ -3,14 +3,14 @@ monopole field with a held force, its Jacobian and its Lagrangian Hessian.
 
 CasADi's algorithmic differentiation of the step (:func:`fieldplan.solvers.fatrop._step`)
 gives straight-line code of 41 k (Jacobian) and 57 k (Hessian) operations for eight balls on
-64 coils, about 40 s to compile at ``-O1`` and 33 ms of an iteration's evaluation (measured:
-``benchmarks/README.md``). The derivatives have a closed form that shares most of its work
-across value, Jacobian and Hessian, a few dozen operations per (object, actuator) pair in
-loops the C compiler vectorizes; this module writes that form as C functions with CasADi's
-external-function interface, so the MX graph of :mod:`fieldplan.solvers.fatrop` calls them
-like any other function and CasADi's code generator emits calls to them
-(:func:`stage_kernel`, :func:`source`). The SX kernels stay the reference: the tests compare
-the two to rounding.
+64 coils; the library with them took 21-40 s to compile at ``-O1``, and one call of its
+Hessian 23 ms, of its Jacobian 8.7 ms (measured: ``benchmarks/README.md``). The derivatives
+have a closed form that shares most of its work across value, Jacobian and Hessian, a few
+dozen operations per (object, actuator) pair in loops; this module writes that form as C
+functions with CasADi's external-function interface (:func:`source`), so the MX graph of
+:mod:`fieldplan.solvers.fatrop` calls them like any other function
+(:func:`fieldplan.solvers.fatrop.c_stage_kernel`) and CasADi's code generator emits calls to
+them. The SX kernels stay the reference: the tests compare the two to rounding.
 
 Notation (scaled units as in :mod:`fieldplan.solvers.fatrop`): for object ``j`` with
 position ``p = s_p x_p`` and velocity ``q = s_v x_v``, actuator ``k`` at ``X_k``,
