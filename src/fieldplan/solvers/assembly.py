@@ -6,9 +6,9 @@ one entry of a global matrix (the constraint Jacobian, the Lagrangian Hessian) o
 states gets the dynamics' and the collisions' parts). :func:`assemble` writes the global
 nonzeros as one gather from the local values (CasADi's ``GetNonzeros``: one indexed copy in
 the generated C) after the few entries with several contributions have been summed, instead
-of a product with a 0/1 scatter matrix (measured on eight balls, N = 201: the scatter
-product and its transposes took most of an evaluation of ``nlp_hess_l`` once the kernels
-were written in C).
+of a product with a 0/1 scatter matrix. Measured with ``perf`` on eight balls, N = 201, once
+the kernels were written in C: the scatter product (21 %) and the transposes (5 %) were the
+largest parts of an evaluation of ``nlp_hess_l``.
 """
 
 from __future__ import annotations
