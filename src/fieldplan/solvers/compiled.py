@@ -142,8 +142,7 @@ def compiled_library(
     lib = folder / f"fatrop_{key}.so"
     if lib.exists():
         return CompiledLibrary(lib, key, False, 0.0, 0.0)
-    if shutil.which(os.environ.get("CC", "cc")) is None and shutil.which("gcc") is None:
-        raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
+    cc = _compiler()  # before any code is generated
     with open(folder / f"fatrop_{key}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if lib.exists():  # another process compiled it meanwhile
@@ -157,11 +156,9 @@ def compiled_library(
             if log is not None:
                 log(f"compiling the FATROP kernels for this problem shape ({key}) ...")
             out = Path(tmp) / lib.name
-            _compile(src, out)
+            _compile(cc, src, out)
             t2 = time.perf_counter()
-            tmp_lib = folder / f".{lib.name}.{os.getpid()}"
-            shutil.copyfile(out, tmp_lib)
-            os.replace(tmp_lib, lib)
+            _install(out, lib)
     return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
 
 
@@ -173,9 +170,7 @@ def slot_copy(lib: CompiledLibrary, slot: int) -> CompiledLibrary:
         return lib
     path = lib.path.with_name(f"{lib.path.stem}_s{slot}{lib.path.suffix}")
     if not path.exists():
-        tmp = path.with_name(f".{path.name}.{os.getpid()}")
-        shutil.copyfile(lib.path, tmp)
-        os.replace(tmp, path)
+        _install(lib.path, path)
     return CompiledLibrary(path, f"{lib.key}_s{slot}", lib.compiled, lib.generate_time,
                            lib.compile_time)
 
@@ -196,20 +191,32 @@ def compiled_source(key: str, source: str) -> Path:
     lib = folder / f"kernel_{key}.so"
     if lib.exists():
         return lib
+    cc = _compiler()
     with tempfile.TemporaryDirectory(prefix="fieldplan-kernels-") as tmp:
         src = Path(tmp) / f"kernel_{key}.c"
         src.write_text(source)
-        _compile(src, Path(tmp) / lib.name)
-        tmp_lib = folder / f".{lib.name}.{os.getpid()}"
-        shutil.copyfile(Path(tmp) / lib.name, tmp_lib)
-        os.replace(tmp_lib, lib)
+        _compile(cc, src, Path(tmp) / lib.name)
+        _install(Path(tmp) / lib.name, lib)
     return lib
 
 
-def _compile(src: Path, out: Path) -> None:
+def _compiler() -> str:
+    """The C compiler (``$CC``, else ``cc``, else ``gcc``)."""
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if cc is None:
         raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
+    return cc
+
+
+def _install(built: Path, dest: Path) -> None:
+    """Copy ``built`` to ``dest`` atomically (a temporary name in its folder, renamed), so
+    that another process never loads a half-written library."""
+    tmp = dest.with_name(f".{dest.name}.{os.getpid()}")
+    shutil.copyfile(built, tmp)
+    os.replace(tmp, dest)
+
+
+def _compile(cc: str, src: Path, out: Path) -> None:
     proc = subprocess.run(
         [cc, opt_level(), "-fPIC", "-shared", str(src), "-o", str(out), "-lm"],
         capture_output=True,

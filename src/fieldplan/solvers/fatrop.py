@@ -584,6 +584,15 @@ class FatropSolve:
 STOP_GRACE = 0.1
 
 
+def _stopped(guard: _Guard, args: dict[str, Any], iters: int, stats: dict[str, Any],
+             abandoned: bool = False) -> FatropSolve:
+    """A solve the guard stopped: the last accepted iterate (else the start), named by why
+    it was stopped (2: the deadline, else a stop request)."""
+    status = "Maximum_WallTime_Exceeded" if guard.stop.value == 2 else "User_Requested_Stop"
+    w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
+    return FatropSolve(w, status, iters, stats, abandoned=abandoned)
+
+
 def run_fatrop(
     solver: ca.Function,
     guard: _Guard,
@@ -639,17 +648,11 @@ def run_fatrop(
                 if not box.get("finished"):
                     box["abandoned"] = True
             if box.get("abandoned"):
-                why = int(guard.stop.value)
-                status = "Maximum_WallTime_Exceeded" if why == 2 else "User_Requested_Stop"
-                w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
-                return FatropSolve(w, status, int(guard.iterations.value), {}, abandoned=True)
+                return _stopped(guard, args, int(guard.iterations.value), {}, abandoned=True)
     stats = dict(solver.stats())
     iters = int(stats.get("iter_count", guard.iterations.value))
-    why = int(guard.stop.value)
-    if why:
-        status = "Maximum_WallTime_Exceeded" if why == 2 else "User_Requested_Stop"
-        w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
-        return FatropSolve(w, status, iters, stats)
+    if guard.stop.value:
+        return _stopped(guard, args, iters, stats)
     if "res" not in box:
         return FatropSolve(guard.last_x(), "Fatrop_Error", iters, stats)
     res = box["res"]
