@@ -55,11 +55,9 @@ def _run(
     scenario: Scenario | None = None,
 ) -> tuple[Executor, StandInRecord]:
     plan = plan or _plan()
-    stand_in = StandIn(scenario or _scenario(plan), PlantSettings(noise=1e-4), 0, faults)
-    lst = listen("127.0.0.1", 0)
-    out: dict[str, StandInRecord] = {}
-    th = threading.Thread(target=lambda: out.setdefault("r", stand_in.serve(lst, TIMEOUT)))
-    th.start()
+    th, lst, out = _stand_in_thread(
+        StandIn(scenario or _scenario(plan), PlantSettings(noise=1e-4), 0, faults)
+    )
     ex = Executor(plan, TrackSettings(), execute or ExecuteSettings(max_missing=20))
     try:
         ex.run(*lst.getsockname()[:2])
@@ -164,8 +162,12 @@ def test_malformed_payloads_raise() -> None:
         pr.decode_start(b"\0")
 
 
-def _stand_in_thread() -> tuple[threading.Thread, socket.socket, dict[str, StandInRecord]]:
-    stand_in = StandIn(_scenario(_plan()))
+def _stand_in_thread(
+    stand_in: StandIn | None = None,
+) -> tuple[threading.Thread, socket.socket, dict[str, StandInRecord]]:
+    """``stand_in`` (default: the single-ball plan's) serving one controller on a loopback
+    port in a thread; its record lands in ``out["r"]``."""
+    stand_in = stand_in or StandIn(_scenario(_plan()))
     lst = listen("127.0.0.1", 0)
     out: dict[str, StandInRecord] = {}
     th = threading.Thread(target=lambda: out.setdefault("r", stand_in.serve(lst, TIMEOUT)))

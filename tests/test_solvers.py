@@ -195,16 +195,22 @@ def test_stop_request_returns_the_last_iterate(tmp_path, monkeypatch):
     assert again.solver.extra["kernel_cache"] == plan.solver.extra["kernel_cache"]
 
 
-def test_blasfeo_falls_back_to_the_wheel_copy_and_says_so(tmp_path):
-    """With the tuned library refused, FATROP runs on CasADi's copy and one line says so."""
-    code = (
-        "from fieldplan.solvers import blasfeo; import casadi as ca\n"
-        "st = blasfeo.ensure_loaded(); ca.load_nlpsol('fatrop')\n"
-        "print('TUNED', st.tuned); print('MAPPED', blasfeo.in_use())\n"
-    )
-    env = {**os.environ, "FIELDPLAN_BLASFEO": "wheel", "FIELDPLAN_CACHE": str(tmp_path)}
+def _with_wheel_blasfeo(code: str, cache) -> subprocess.CompletedProcess:
+    """``code`` run in a fresh interpreter with the tuned BLASFEO refused."""
+    env = {**os.environ, "FIELDPLAN_BLASFEO": "wheel", "FIELDPLAN_CACHE": str(cache)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
+    return out
+
+
+def test_blasfeo_falls_back_to_the_wheel_copy_and_says_so(tmp_path):
+    """With the tuned library refused, FATROP runs on CasADi's copy and one line says so."""
+    out = _with_wheel_blasfeo(
+        "from fieldplan.solvers import blasfeo; import casadi as ca\n"
+        "st = blasfeo.ensure_loaded(); ca.load_nlpsol('fatrop')\n"
+        "print('TUNED', st.tuned); print('MAPPED', blasfeo.in_use())\n",
+        tmp_path,
+    )
     assert "TUNED False" in out.stdout
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "generic BLASFEO" in lines[0] and "FIELDPLAN_BLASFEO" in lines[0]
@@ -215,14 +221,12 @@ def test_blasfeo_falls_back_to_the_wheel_copy_and_says_so(tmp_path):
 def test_the_planner_says_once_that_it_uses_the_wheel_copy(tmp_path):
     """Choosing the backend loads BLASFEO quietly; the plan with progress still gets the
     one line (and only one)."""
-    code = (
+    out = _with_wheel_blasfeo(
         "from fieldplan import problems; from fieldplan.solve import plan_scenario\n"
         "s = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05)\n"
-        "p = plan_scenario(s, quiet=False); print('SOLVER', p.solver.name)\n"
+        "p = plan_scenario(s, quiet=False); print('SOLVER', p.solver.name)\n",
+        tmp_path,
     )
-    env = {**os.environ, "FIELDPLAN_BLASFEO": "wheel", "FIELDPLAN_CACHE": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
     assert "SOLVER fatrop/fatrop" in out.stdout
     assert out.stderr.count("generic BLASFEO") == 1, out.stderr
 
