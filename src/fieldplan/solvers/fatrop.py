@@ -35,7 +35,6 @@ retried with IPOPT (the fast method), and the plan says so.
 
 from __future__ import annotations
 
-import ctypes
 import math
 import threading
 import time
@@ -63,6 +62,8 @@ from .compiled import (
 )
 from .fast_ipopt import initial_point, solve_fast
 from .fast_nlp import _gather, _Kernel, _make_kernel, build_fast_problem
+from .fatrop_run import FatropSolve, _Guard, run_fatrop
+from .screening import crossed, screen_bounds
 from .transcription import Scaling, Transcription
 
 #: Version of the formulation: part of the compile-cache key.
@@ -542,131 +543,6 @@ def _load_or_set_up(lib: CompiledLibrary, opts: dict[str, Any],
     return solver, False
 
 
-class _Guard:
-    """The stop flag, deadline, iteration count and last iterate of a loaded library."""
-
-    def __init__(self, path: Path, n_w: int) -> None:
-        lib = ctypes.CDLL(str(path))  # the handle CasADi opened: the same globals
-        self.stop = ctypes.c_int.in_dll(lib, "fieldplan_stop")
-        self.deadline = ctypes.c_double.in_dll(lib, "fieldplan_deadline")
-        self.iterations = ctypes.c_long.in_dll(lib, "fieldplan_iterations")
-        self._x = (ctypes.c_double * n_w).in_dll(lib, "fieldplan_last_x")
-        self.lib = lib
-
-    def reset(self, deadline: float | None) -> None:
-        self.stop.value = 0
-        self.iterations.value = 0
-        self.deadline.value = float(deadline) if deadline else 0.0
-
-    def last_x(self) -> np.ndarray:
-        return np.ctypeslib.as_array(self._x).copy()
-
-
-@dataclass
-class FatropSolve:
-    """One FATROP solve's outcome: ``w``, status, iterations, timings, and the multipliers
-    of the bounds and constraints where the solve ended normally."""
-
-    w: np.ndarray
-    status: str
-    iterations: int
-    stats: dict[str, Any]
-    lam_w: np.ndarray | None = None
-    lam_g: np.ndarray | None = None
-    abandoned: bool = False
-
-
-#: After a stop (Ctrl-C, ``should_stop``, the deadline) FATROP is given this long to end
-#: before its thread is left to finish on its own. Measured: the guard makes every
-#: evaluation fail, but CasADi's FATROP interface ignores the Hessian's and the Jacobian's
-#: return codes, and FATROP then iterates in its restoration phase on stale values for
-#: 2.5-4 s (eight balls) before it gives up.
-STOP_GRACE = 0.1
-
-
-def _stopped(guard: _Guard, args: dict[str, Any], iters: int, stats: dict[str, Any],
-             abandoned: bool = False) -> FatropSolve:
-    """A solve the guard stopped: the last accepted iterate (else the start), named by why
-    it was stopped (2: the deadline, else a stop request)."""
-    status = "Maximum_WallTime_Exceeded" if guard.stop.value == 2 else "User_Requested_Stop"
-    w = guard.last_x() if guard.iterations.value else np.asarray(args["x0"], float)
-    return FatropSolve(w, status, iters, stats, abandoned=abandoned)
-
-
-def run_fatrop(
-    solver: ca.Function,
-    guard: _Guard,
-    args: dict[str, Any],
-    *,
-    deadline: float | None,
-    on_iteration: Callable[[int, np.ndarray], None] | None,
-    should_stop: Callable[[], bool] | None,
-    max_iter: int | None = None,
-    lock: threading.Lock | None = None,
-) -> FatropSolve:
-    """Run ``solver(**args)`` in a worker thread, watching it from this one; ``max_iter`` is
-    the solver's iteration limit (to name that ending).
-
-    ``lock`` (held by the caller: the library's) allows leaving FATROP behind after a stop:
-    if it has not ended :data:`STOP_GRACE` s after the stop, the last accepted iterate is
-    returned at once (``abandoned``), and the worker releases ``lock`` when FATROP ends, so
-    that no other solve of this library starts before (its guard keeps every evaluation
-    failing until then). Without ``lock`` the call waits for FATROP's end."""
-    guard.reset(deadline)
-    box: dict[str, Any] = {}
-    handover = threading.Lock()
-
-    def work() -> None:
-        try:
-            box["res"] = solver(**args)
-        except RuntimeError as exc:  # an evaluation refused by the guard, or FATROP failed
-            box["error"] = str(exc)
-        finally:
-            with handover:
-                box["finished"] = True
-                release = box.get("abandoned", False)
-            if release and lock is not None:
-                lock.release()
-
-    th = threading.Thread(target=work, name="fieldplan-fatrop", daemon=True)
-    th.start()
-    seen = 0
-    stopped_at: float | None = None
-    while th.is_alive():
-        th.join(0.001)
-        if should_stop is not None and should_stop():
-            guard.stop.value = 1
-        it = int(guard.iterations.value)
-        if on_iteration is not None and it > seen:
-            seen = it
-            on_iteration(it, guard.last_x())
-        if guard.stop.value and stopped_at is None:
-            stopped_at = time.monotonic()
-        if lock is not None and stopped_at is not None and \
-                time.monotonic() - stopped_at > STOP_GRACE:
-            with handover:
-                if not box.get("finished"):
-                    box["abandoned"] = True
-            if box.get("abandoned"):
-                return _stopped(guard, args, int(guard.iterations.value), {}, abandoned=True)
-    stats = dict(solver.stats())
-    iters = int(stats.get("iter_count", guard.iterations.value))
-    if guard.stop.value:
-        return _stopped(guard, args, iters, stats)
-    if "res" not in box:
-        return FatropSolve(guard.last_x(), "Fatrop_Error", iters, stats)
-    res = box["res"]
-    w = np.asarray(res["x"]).ravel()
-    lam_w, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
-    if stats.get("success"):
-        status = "Solve_Succeeded"
-    elif max_iter is not None and iters >= max_iter:
-        status = "Maximum_Iterations_Exceeded"
-    else:
-        status = f"Fatrop_{stats.get('unified_return_status', 'failed')}"
-    return FatropSolve(w, status, iters, stats, lam_w, lam_g)
-
-
 def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     """The FATROP method's transcription.
 
@@ -736,39 +612,65 @@ def solve_fatrop(
     inverse = np.empty_like(perm)
     inverse[perm] = np.arange(len(perm))
 
+    done = [0]  # iterations of earlier solves of this call, for the progress count
+
     def on_iteration(it: int, w: np.ndarray) -> None:
         if progress is None:
             return
         z = w[inverse]
         obj = float(np.sum(z[tr.blocks.slice("V")] ** 2))
-        progress(Progress(it, obj, tr.violation(z), time.perf_counter() - start))
+        progress(Progress(done[0] + it, obj, tr.violation(z), time.perf_counter() - start))
 
-    args = {"x0": w0, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": pv}
     lock = _LIBRARY_LOCKS.setdefault(str(lib.path), threading.Lock())
-    wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
-    if not lock.acquire(timeout=wait):  # an earlier, stopped solve has not ended in time
+
+    def solve_once(args: dict[str, Any]) -> FatropSolve | None:
+        """One FATROP solve under the library's lock (None: it was not free in time)."""
+        wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
+        if not lock.acquire(timeout=wait):  # an earlier, stopped solve has not ended
+            return None
+        res = None
+        try:
+            res = run_fatrop(
+                solver, guard, args, deadline=deadline,
+                on_iteration=on_iteration if progress is not None else None,
+                should_stop=should_stop, max_iter=scenario.plan.max_iter, lock=lock,
+            )
+        finally:
+            if res is None or not res.abandoned:  # else FATROP's thread releases it
+                lock.release()
+        return res
+
+    screened = screen_bounds(w0, lbw, ubw, lay.x_index(np.arange(shape.n_knots)))
+    extra["screened_bounds"] = screened.n_dropped
+    args = {"x0": w0, "lbx": screened.lower, "ubx": screened.upper, "lbg": lbg, "ubg": ubg,
+            "p": pv}
+    first = solve_once(args)
+    solves = [first]
+    bad = np.zeros(0, dtype=np.int64)
+    if first is not None and first.status == "Solve_Succeeded":
+        bad = crossed(first.w, screened, lbw, ubw)
+    if first is not None and len(bad):  # it crossed a dropped bound: again, with every bound
+        log(f"the plan crossed {len(bad)} state bounds left out by screening; "
+            "solving again with every bound")
+        extra["screening"] = f"crossed {len(bad)} dropped bounds: solved again with all"
+        done[0] = first.iterations
+        solves.append(solve_once(dict(args, x0=np.clip(first.w, lbw, ubw), lbx=lbw,
+                                      ubx=ubw)))
+    res = solves[-1]
+    if res is None:
         z0 = np.clip(w0, lbw, ubw)[inverse]
         extra["fatrop_status"] = "Maximum_WallTime_Exceeded"
-        return z0, "Maximum_WallTime_Exceeded", 0, extra
-    res = None
-    try:
-        res = run_fatrop(
-            solver, guard, args, deadline=deadline,
-            on_iteration=on_iteration if progress is not None else None,
-            should_stop=should_stop, max_iter=scenario.plan.max_iter, lock=lock,
-        )
-    finally:
-        if res is None or not res.abandoned:  # else FATROP's thread releases it at its end
-            lock.release()
-    fst = res.stats.get("fatrop", {}) if isinstance(res.stats.get("fatrop"), dict) else {}
+        return z0, "Maximum_WallTime_Exceeded", done[0], extra
+    fsts = [r.stats["fatrop"] for r in solves if r is not None
+            and isinstance(r.stats.get("fatrop"), dict)]
     extra["fatrop_time"] = {
-        "search_direction": float(fst.get("compute_sd_time", math.nan)),
-        "evaluation": float(sum(v for k, v in fst.items() if k.startswith("eval_")
-                                and k.endswith("_time"))),
-        "total": float(fst.get("time_total", math.nan)),
-    }
+        "search_direction": float(sum(f.get("compute_sd_time", math.nan) for f in fsts)),
+        "evaluation": float(sum(v for f in fsts for k, v in f.items()
+                                if k.startswith("eval_") and k.endswith("_time"))),
+        "total": float(sum(f.get("time_total", math.nan) for f in fsts)),
+    } if fsts else dict.fromkeys(("search_direction", "evaluation", "total"), math.nan)
     z = res.w[inverse]
-    status, iterations = res.status, res.iterations
+    status, iterations = res.status, done[0] + res.iterations
     extra["fatrop_status"] = status
     if status == "Solve_Succeeded" and res.lam_w is not None and res.lam_g is not None:
         # FATROP's own multipliers, for the record: CasADi's FATROP interface takes no dual
