@@ -466,6 +466,7 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
     from .model import build_model
     from .recovery import plan_with_recovery
     from .solve import make_guess
+    from .solvers import prefetch
 
     say = _logger(opts.log)
     limit = scenario.plan.time_limit  # bounds the initializer too, not only the solves
@@ -480,6 +481,7 @@ def _solve(scenario: Scenario, opts: PlanOptions, warm_label: str | None = None)
         f"actuators, N = {p.n_knots} knots, method {p.method}, "
         f"init {'warm start from ' + warm_from if opts.warm is not None else p.init}"
     )
+    prefetch(scenario, model, warm=opts.warm is not None)  # loads while the guess is made
     for line in precheck(scenario):
         say(f"warning: {line}")
     if opts.warm is not None:

@@ -229,6 +229,20 @@ def choose_backend(scenario: Scenario, method: str | None = None) -> tuple[Backe
     raise ValueError(f"no method handles this scenario: {'; '.join(skipped)}")
 
 
+def prefetch(scenario: Scenario, model: Model, warm: bool = False) -> None:
+    """Start loading, in the background, what the backend chosen for ``scenario`` will need
+    (a compiled FATROP solver, set up before), so that it loads while the caller computes
+    the initial guess; nothing when another backend is chosen or nothing is cached."""
+    try:
+        backend, _ = choose_backend(scenario)
+    except ValueError:  # no method: the solve says so
+        return
+    if backend.name == "fatrop":
+        from .fatrop import Shape, prefetch_solver
+
+        prefetch_solver(Shape.of(scenario, model), scenario, warm=warm)
+
+
 def build_transcription(
     scenario: Scenario, model: Model, method: str | None = None
 ) -> Transcription:
@@ -253,4 +267,5 @@ __all__ = [
     "backend_named",
     "build_transcription",
     "choose_backend",
+    "prefetch",
 ]

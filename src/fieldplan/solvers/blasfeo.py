@@ -21,6 +21,7 @@ import ctypes
 import json
 import os
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,6 +75,9 @@ def wheel_library() -> Path | None:
     return path if path.exists() else None
 
 
+_DECIDING = threading.Lock()
+
+
 def ensure_loaded(quiet: bool = False) -> BlasfeoState:
     """Load the tuned BLASFEO ahead of the wheel's (once per process) and say what is used.
 
@@ -83,8 +87,9 @@ def ensure_loaded(quiet: bool = False) -> BlasfeoState:
         Do not print the one line that says the wheel's copy is used.
     """
     global _STATE
-    if _STATE is None:
-        _STATE = _decide()
+    with _DECIDING:  # a solver being loaded in the background may ask at the same time
+        if _STATE is None:
+            _STATE = _decide()
     _say(_STATE, quiet)
     return _STATE
 

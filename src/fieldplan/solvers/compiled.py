@@ -162,6 +162,13 @@ def compiled_library(
     return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
 
 
+def cached_library(key: str) -> CompiledLibrary | None:
+    """The library of ``key`` if it is compiled already, else None (nothing is compiled)."""
+    key = f"{key}{opt_level().replace('-', '_')}"
+    lib = cache_dir() / f"fatrop_{key}.so"
+    return CompiledLibrary(lib, key, False, 0.0, 0.0) if lib.exists() else None
+
+
 def slot_copy(lib: CompiledLibrary, slot: int) -> CompiledLibrary:
     """``lib`` under another file name (``slot`` > 0), so that a second solve can run beside
     the first in one process: a library's stop flag and last iterate are its global state,
@@ -227,5 +234,6 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 __all__ = [
-    "CompiledLibrary", "cache_dir", "compiled_library", "compiled_source", "shape_key", "slot_copy",
+    "CompiledLibrary", "cache_dir", "cached_library", "compiled_library", "compiled_source",
+    "shape_key", "slot_copy",
 ]
