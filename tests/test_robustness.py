@@ -18,6 +18,28 @@ from fieldplan.solve import plan_scenario
 from fieldplan.verify import verify_plan
 
 
+def test_peak_force_on_the_whole_grid_at_once_equals_point_by_point():
+    from fieldplan.diagnose import peak_force
+    from fieldplan.model import build_model
+
+    s = problems.rearrange8()
+    model = build_model(s)
+
+    class PointByPoint:  # the field without its batched gains_at
+        def __init__(self, field):
+            self._field = field
+
+        def __getattr__(self, name):
+            if name == "gains_at":
+                raise AttributeError(name)
+            return getattr(self._field, name)
+
+    loop = replace(model, field=PointByPoint(model.field))
+    for j in (0, 5):
+        assert peak_force(s, j, samples=11, model=model) == pytest.approx(
+            peak_force(s, j, samples=11, model=loop), rel=1e-12)
+
+
 def test_precheck_flags_a_horizon_that_is_far_too_short():
     fast = problems.single_ball(horizon=0.05, sample_time=0.01)
     msgs = precheck(fast)

@@ -7,20 +7,23 @@ import math
 
 import numpy as np
 
-from .model import build_model
+from .model import Model, build_model
 from .plan import Plan
 from .scenario import Scenario
 
 
-def peak_force(scenario: Scenario, j: int, samples: int = 41) -> float | None:
+def peak_force(scenario: Scenario, j: int, samples: int = 41,
+               model: Model | None = None) -> float | None:
     """An upper bound of the force the field can exert on object ``j`` anywhere, N, or
     None when the field is not linear in the commands (no cheap bound then).
 
     With every command at its largest magnitude, ``|F| <= sum_k |G_k(p)| max|v|``
     (triangle inequality); the bound is the maximum of that over a grid of positions,
-    padded by one actuator's peak force for what the grid may miss between samples.
+    padded by one actuator's peak force for what the grid may miss between samples. A field
+    with a ``gains_at(j, positions)`` method (the monopole field) is evaluated on the whole
+    grid at once.
     """
-    model = build_model(scenario)
+    model = build_model(scenario) if model is None else model
     field = model.field
     if not field.linear_in_command:
         return None
@@ -28,10 +31,14 @@ def peak_force(scenario: Scenario, j: int, samples: int = 41) -> float | None:
     axes = [np.linspace(lo[j, a], hi[j, a], samples) for a in range(scenario.dim)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, scenario.dim)
     vmax = max(abs(model.actuators.lower), abs(model.actuators.upper))
-    best = 0.0
-    for p in grid:
-        g = field.gains(j, p)  # (A, D)
-        best = max(best, float(np.sum(np.linalg.norm(g, axis=1))) * vmax)
+    many = getattr(field, "gains_at", None)
+    if many is not None:
+        best = float(np.max(np.sum(np.linalg.norm(many(j, grid), axis=2), axis=1))) * vmax
+    else:
+        best = 0.0
+        for p in grid:
+            g = field.gains(j, p)  # (A, D)
+            best = max(best, float(np.sum(np.linalg.norm(g, axis=1))) * vmax)
     return best + field.force_scale(j)
 
 
@@ -48,11 +55,12 @@ def precheck(scenario: Scenario) -> list[str]:
     if horizon is None:
         return []
     out = []
+    model = build_model(scenario)
     for j, o in enumerate(scenario.objects):
         dist = float(np.linalg.norm(np.subtract(o.goal, o.start))) - o.goal_tolerance
         if dist <= 0:
             continue
-        f = peak_force(scenario, j)
+        f = peak_force(scenario, j, model=model)
         if f is None or f <= 0:
             continue
         if o.body == "overdamped":

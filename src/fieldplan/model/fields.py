@@ -130,6 +130,14 @@ class MonopoleField:
         r2 = np.sum(diff * diff, axis=1) + self.b[j] ** 2
         return diff * (self.c[j] / r2**3)[:, None]
 
+    def gains_at(self, j: int, positions: np.ndarray) -> np.ndarray:
+        """``(P, A, D)`` gain matrices of object ``j`` at ``positions (P, D)``: :meth:`gains`
+        at many points in one call (an optional method; the pre-check uses it when a field
+        has it)."""
+        diff = self.actuators.positions[None, :, :] - np.asarray(positions, float)[:, None, :]
+        r2 = np.sum(diff * diff, axis=2) + self.b[j] ** 2
+        return diff * (self.c[j] / r2**3)[:, :, None]
+
     def all_gains(self, positions: np.ndarray) -> np.ndarray:
         """``(M, A, D)`` gain matrices of all objects at ``positions (M, D)``."""
         diff = self.actuators.positions[None, :, :] - np.asarray(positions, float)[:, None, :]
