@@ -113,16 +113,17 @@ class _Dyn:
 
 
 def _rhs(state: np.ndarray, force: np.ndarray, dyn: _Dyn) -> np.ndarray:
+    """``x'`` of states ``(..., 2D)`` under forces ``(..., D)``."""
     out = np.empty_like(state)
     if dyn.kind == "overdamped":  # gamma x' = F; the velocity entries stay constant
-        out[0::2] = force / dyn.drag
-        out[1::2] = 0.0
+        out[..., 0::2] = force / dyn.drag
+        out[..., 1::2] = 0.0
         return out
-    out[0::2] = state[1::2]
+    out[..., 0::2] = state[..., 1::2]
     if dyn.kind == "drag":
-        out[1::2] = (force - dyn.drag * state[1::2]) / dyn.mass
+        out[..., 1::2] = (force - dyn.drag * state[..., 1::2]) / dyn.mass
     else:
-        out[1::2] = force / dyn.mass
+        out[..., 1::2] = force / dyn.mass
     return out
 
 
@@ -444,7 +445,16 @@ def _fine_positions(
     d = s.dim
     out = np.empty(((n - 1) * SUBSTEPS + 1, m, d))
     dt = h / SUBSTEPS
-    for j, o in enumerate(s.objects):
+    if plan.hold == "force":  # every step of an object at once: the force is held
+        for j in range(m):
+            st = plan.states[:-1, j].copy()
+            held = plan.forces[: n - 1, j]
+            for q in range(SUBSTEPS):
+                out[q : (n - 1) * SUBSTEPS : SUBSTEPS, j] = st[:, 0::2]
+                st = _step(st, lambda _state: held, dt, "rk4", me[j])  # noqa: B023
+            out[-1, j] = plan.states[-1, j, 0::2]
+        return out
+    for j in range(m):
         for k in range(n - 1):
             st = plan.states[k, j].copy()
             for q in range(SUBSTEPS):
