@@ -168,7 +168,8 @@ class _Geometry:
     # -- configurations -------------------------------------------------------------
     def pair_distances(self, p: np.ndarray) -> np.ndarray:
         """Center distances of all pairs ``k < l``; ``p`` is ``(..., M, D)``."""
-        return np.linalg.norm(p[..., self.i, :] - p[..., self.j, :], axis=-1)
+        diff = p[..., self.i, :] - p[..., self.j, :]
+        return np.sqrt(np.einsum("...d,...d->...", diff, diff))
 
     def in_bounds(self, p: np.ndarray) -> np.ndarray:
         """Per-object box test, ``(..., M)`` booleans."""
@@ -179,9 +180,10 @@ class _Geometry:
 
     def config_ok(self, p: np.ndarray, extra: float = 0.0) -> bool:
         """Whether the ``(M, D)`` configuration is valid (with extra clearance)."""
-        if not bool(np.all(self.in_bounds(p))):
+        # ndarray methods, not np.all: this runs tens of thousands of times per plan
+        if not ((p >= self.lower).all() and (p <= self.upper).all()):  # NaN: invalid
             return False
-        if self.required.size and not bool(np.all(self.pair_distances(p) >= self.required + extra)):
+        if self.required.size and not (self.pair_distances(p) >= self.required + extra).all():
             return False
         return self.obstacles_ok(p)
 
@@ -224,7 +226,8 @@ class _Geometry:
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(bb > 0.0, -ab / np.where(bb > 0.0, bb, 1.0), 0.0)
         t = np.clip(t, 0.0, 1.0)
-        return np.linalg.norm(a + t[..., None] * b, axis=-1)
+        c = a + t[..., None] * b
+        return np.sqrt(np.einsum("...d,...d->...", c, c))
 
     def motion_ok(self, p0: np.ndarray, p1: np.ndarray, step: float) -> bool:
         """Whether the straight motion is valid for all parameters in ``[0, 1]``.
