@@ -23,6 +23,17 @@ from .errors import InputError
 from .obstacles import Obstacle
 from .reader import Reader as _Reader
 from .reader import kind_of as _kind
+from .scenario_checks import (  # noqa: F401 (the choices are part of this module's API)
+    HOLDS,
+    INITS,
+    INTEGRATORS,
+    MAX_GRID,
+    MAX_KNOTS,
+    METHODS,
+)
+from .scenario_checks import validate_field_model as _validate_field_model
+from .scenario_checks import validate_geometry as _validate_geometry
+from .scenario_checks import validate_plan as _validate_plan
 
 #: Defaults of the ``magman`` preset, see ``shared/reference/magman-parameters.md``.
 MAGMAN: dict[str, dict[str, Any]] = {
@@ -38,13 +49,6 @@ MAGMAN: dict[str, dict[str, Any]] = {
 }
 
 PRESETS = {"magman": MAGMAN}
-INTEGRATORS = ("rk4", "euler")
-HOLDS = ("force", "command")
-INITS = ("rrt", "linear")
-METHODS = ("auto", "fatrop", "fast", "baseline")
-#: Largest number of knots and of actuators along one axis a scenario may ask for.
-MAX_KNOTS = 100_000
-MAX_GRID = 1000
 
 
 @dataclass(frozen=True)
@@ -440,25 +444,6 @@ def scenario_from_dict(doc: Mapping[str, Any], source: str = "<scenario>") -> Sc
     return scenario
 
 
-def _validate_field_model(s: Scenario) -> None:
-    """Import a field model other than the monopole and let it check its parameters."""
-    from .model.fields import build_actuators, field_class
-
-    try:
-        cls = field_class(s.field.model, s.field.params.get("path"))
-    except ValueError as exc:
-        raise InputError(s.source, "field.model", str(exc).splitlines()[0]) from None
-    try:
-        field_obj = cls.from_scenario(s, build_actuators(s))
-    except (ValueError, TypeError, KeyError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(s.source, "field", msg) from None
-    if getattr(field_obj, "dim", s.dim) != s.dim:
-        raise InputError(
-            s.source, "field.model", f"is a {field_obj.dim}-D field, the workspace is {s.dim}-D"
-        )
-
-
 def _read_platform(
     r: _Reader, doc: Mapping[str, Any], defaults: Mapping[str, Any], preset: str | None
 ) -> PlatformSpec:
@@ -759,98 +744,3 @@ def _read_plan(r: _Reader, doc: Mapping[str, Any]) -> PlanSettings:
     )
     _validate_plan(settings, r.source)
     return settings
-
-
-def _validate_plan(p: PlanSettings, source: str) -> None:
-    def fail(key: str, problem: str) -> InputError:
-        return InputError(source, f"plan.{key}", problem)
-
-    if not p.sample_time > 0:
-        raise fail("sample_time", f"must be positive, got {p.sample_time:g}")
-    if p.horizon is not None:
-        if not p.horizon > 0:
-            raise fail("horizon", f"must be positive, got {p.horizon:g}")
-        if p.horizon < p.sample_time:
-            raise fail("horizon", f"{p.horizon:g} s is shorter than one sample time")
-        if p.horizon / p.sample_time > MAX_KNOTS:
-            raise fail(
-                "horizon",
-                f"{p.horizon:g} s at a sample time of {p.sample_time:g} s "
-                f"gives more than {MAX_KNOTS} knots",
-            )
-        for key in ("knots", "max_horizon"):
-            if getattr(p, key) is not None:
-                raise fail(key, 'only used with horizon = "free"')
-    else:
-        if p.knots is None:
-            raise fail("knots", 'missing key (required with horizon = "free")')
-        if p.knots < 3:
-            raise fail("knots", f"must be at least 3, got {p.knots}")
-        if p.knots > MAX_KNOTS:
-            raise fail("knots", f"must be at most {MAX_KNOTS}, got {p.knots}")
-        if p.max_horizon is None:
-            raise fail("max_horizon", 'missing key (required with horizon = "free")')
-        if not p.max_horizon > 0:
-            raise fail("max_horizon", f"must be positive, got {p.max_horizon:g}")
-    if p.time_weight < 0:
-        raise fail("time_weight", f"must not be negative, got {p.time_weight:g}")
-    for key, allowed in (
-        ("integrator", INTEGRATORS),
-        ("hold", HOLDS),
-        ("init", INITS),
-        ("method", METHODS),
-    ):
-        if getattr(p, key) not in allowed:
-            raise fail(key, f"must be one of {', '.join(allowed)}, not {getattr(p, key)!r}")
-    if p.safety_margin < 0:
-        raise fail("safety_margin", f"must not be negative, got {p.safety_margin:g}")
-    if p.max_iter < 1:
-        raise fail("max_iter", f"must be at least 1, got {p.max_iter}")
-    if p.time_limit is not None and not p.time_limit > 0:
-        raise fail("time_limit", f"must be positive, got {p.time_limit:g}")
-    if not p.tolerance > 0:
-        raise fail("tolerance", f"must be positive, got {p.tolerance:g}")
-
-
-def _validate_geometry(s: Scenario) -> None:
-    lo, hi = s.center_bounds()
-    margin = s.plan.safety_margin
-    for j, o in enumerate(s.objects):
-        if np.any(lo[j] > hi[j]):
-            raise InputError(
-                s.source, f"objects[{j}].radius", "object is larger than the workspace"
-            )
-        for key in ("start", "goal"):
-            p = np.asarray(getattr(o, key))
-            if np.any(p < lo[j] - 1e-12) or np.any(p > hi[j] + 1e-12):
-                raise InputError(
-                    s.source,
-                    f"objects[{j}].{key}",
-                    f"{[float(x) for x in p]} is outside the workspace (the center must "
-                    f"stay one radius, {o.radius:g} m, inside {list(s.platform.workspace_lower)}.."
-                    f"{list(s.platform.workspace_upper)})",
-                )
-    for j, o in enumerate(s.objects):
-        for i, ob in enumerate(s.obstacles):
-            for key in ("start", "goal"):
-                gap = float(ob.distance(np.asarray(getattr(o, key)))) - o.radius - margin
-                if gap < -1e-12 and not (key == "goal" and o.goal_tolerance > 0):
-                    raise InputError(
-                        s.source,
-                        f"objects[{j}].{key}",
-                        f"is inside obstacles[{i}] (closer than the radius plus the safety "
-                        f"margin by {-gap:.4g} m)",
-                    )
-    for key in ("start", "goal"):
-        pts = np.array([getattr(o, key) for o in s.objects])
-        for k in range(len(pts)):
-            for i in range(k):
-                need = s.objects[k].radius + s.objects[i].radius + margin
-                d = float(np.linalg.norm(pts[k] - pts[i]))
-                if d < need - 1e-12:
-                    raise InputError(
-                        s.source,
-                        f"objects[{k}].{key}",
-                        f"is {d:.4g} m from objects[{i}].{key}, closer than the radii plus "
-                        f"the safety margin ({need:.4g} m)",
-                    )
