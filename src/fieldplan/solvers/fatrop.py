@@ -36,6 +36,7 @@ retried with IPOPT (the fast method), and the plan says so.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -569,6 +570,11 @@ def _load_or_set_up(lib: CompiledLibrary, opts: dict[str, Any],
     return solver, False
 
 
+def direct_driver() -> bool:
+    """Whether ``FIELDPLAN_FATROP_DRIVER=direct`` asks for the direct driver."""
+    return os.environ.get("FIELDPLAN_FATROP_DRIVER", "").strip().lower() == "direct"
+
+
 def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     """The FATROP method's transcription.
 
@@ -583,7 +589,8 @@ def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     tr.options["solver_name"] = "fatrop"
     shape = Shape.of(scenario, model)
     tr.options["_fatrop_shape"] = shape
-    prefetch_solver(shape, scenario)
+    if not direct_driver():  # the direct driver does not use CasADi's solver
+        prefetch_solver(shape, scenario)
     tr.build_time += time.perf_counter() - t0 - tr.build_time
     tr.solve = lambda guess, progress=None, should_stop=None, deadline=None: solve_fatrop(
         tr, guess, progress, should_stop, deadline
@@ -601,7 +608,12 @@ def solve_fatrop(
     """Solve with FATROP from the fast method's warm start; IPOPT if FATROP fails.
 
     ``deadline`` (``time.monotonic``) bounds compile, set-up and solve together (default:
-    the scenario's ``time_limit`` from now)."""
+    the scenario's ``time_limit`` from now). ``FIELDPLAN_FATROP_DRIVER=direct``: FATROP's
+    C interface driven directly (:mod:`fieldplan.solvers.fatrop_direct`)."""
+    if direct_driver():
+        from .fatrop_direct import solve_direct
+
+        return solve_direct(tr, guess, progress, should_stop, deadline)
     start = time.perf_counter()
     scenario = tr.scenario
     if deadline is None and scenario.plan.time_limit is not None:

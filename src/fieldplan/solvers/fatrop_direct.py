@@ -1,0 +1,323 @@
+"""The ``fatrop`` method without CasADi's ``nlpsol``: a direct driver of FATROP's C interface.
+
+CasADi's FATROP interface evaluates the NLP as global sparse functions (the Jacobian of every
+constraint, the Hessian of the Lagrangian), then projects them onto FATROP's dense stage
+blocks and packs those into BLASFEO matrices, stage by stage. On the eight-ball benchmark
+(N = 201) that glue took most of FATROP's evaluation time, 30 ms per iteration of which the
+kernels themselves were 4-5 ms. This module compiles, per :class:`~fieldplan.solvers.fatrop.
+Shape`, a library that implements FATROP's C OCP interface (``OCPCInterface.h``) on the same
+per-stage kernels (:mod:`fieldplan.solvers.fatrop_direct_c`): each callback evaluates its
+stage's kernels and writes the stage block straight into FATROP's matrix.
+
+The problem is the one of :mod:`fieldplan.solvers.fatrop` (same variables, rows, bounds,
+parameters, options, screening and IPOPT fallback); the solve runs in a worker thread
+(ctypes releases the GIL) under the same guard (stop flag, deadline, last iterate) and
+watcher (:func:`fieldplan.solvers.fatrop_run.run_fatrop`). It is chosen by
+``FIELDPLAN_FATROP_DRIVER=direct`` (:func:`fieldplan.solvers.fatrop.solve_fatrop`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..initializers import InitialGuess
+from ..progress import Progress
+from . import blasfeo, stage_c
+from .compiled import _install, cache_dir, opt_level, shape_key, slot_copy
+from .compiled import CompiledLibrary
+from .fast_ipopt import initial_point, solve_fast
+from .fatrop import Shape, StageLayout, _kernels, parameters, solver_options
+from .fatrop_direct_c import driver_source
+from .fatrop_run import FatropSolve, _Guard, run_fatrop
+from .screening import crossed, screen_bounds
+from .transcription import Transcription
+
+#: Version of the driver's C code: part of its compile-cache key.
+DRIVER_VERSION = 1
+
+#: FATROP's return flags (``IpSolverReturnFlag``), by value.
+RETURN_FLAGS = ("Success", "MaxIterExceeded", "StopAtAcceptablePoint", "LocalInfeasibility",
+                "LineSearchFailed", "ErrorInStepComputation", "Unknown")
+_STATS = ("compute_sd_time", "duinf_time", "eval_hess_time", "eval_jac_time", "eval_cv_time",
+          "eval_grad_time", "eval_obj_time", "initialization_time", "time_total")
+
+
+def casadi_folder() -> Path:
+    """CasADi's package folder: ``libfatrop.so``, ``libblasfeo.so`` and ``include/``."""
+    return Path(ca.__file__).resolve().parent
+
+
+def _kernel_source(s: Shape) -> tuple[str, str]:
+    """``kernels.c`` and ``driver.cpp`` of a shape."""
+    _, coll, goal = _kernels(s)
+    fns: list[ca.Function] = []
+    pats: dict[str, tuple[np.ndarray, ...]] = {}
+    for tag, k in (("coll", coll), ("goal", goal)):
+        if k is not None:
+            fns += [k.value, k.jac, k.hess]
+            pats[tag] = (k.jac_rows, k.jac_cols, k.hess_rows, k.hess_cols)
+    sizes = {"w": max([f.sz_w() for f in fns] + [0]), "iw": max([f.sz_iw() for f in fns] + [0])}
+    kernels = ""
+    if fns:
+        with tempfile.TemporaryDirectory(prefix="fieldplan-direct-") as tmp:
+            cg = ca.CodeGenerator("kernels.c", {"with_header": False})
+            for f in fns:
+                cg.add(f)
+            cg.generate(tmp + "/")
+            kernels = (Path(tmp) / "kernels.c").read_text()
+    kernels += stage_c.source(s, header=True)
+    lay = StageLayout.of(s)
+    return kernels, driver_source(s, sizes, lay.n_w, lay.n_g, pats)  # type: ignore[arg-type]
+
+
+def _cxx() -> str:
+    cxx = shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+    if cxx is None:
+        raise RuntimeError("no C++ compiler (c++) to compile the direct FATROP driver")
+    return cxx
+
+
+def direct_library(s: Shape, log: Callable[[str], None] | None = None) -> CompiledLibrary:
+    """The compiled driver of a shape, from the compile cache or compiled now (under a file
+    lock, as :func:`fieldplan.solvers.compiled.compiled_library`).
+
+    Raises
+    ------
+    RuntimeError
+        When no C++ compiler is found or compiling fails.
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    key = shape_key("fatrop-direct", DRIVER_VERSION, s.key()) + opt_level().replace("-", "_")
+    lib = folder / f"direct_{key}.so"
+    if lib.exists():
+        return CompiledLibrary(lib, key, False, 0.0, 0.0)
+    cxx = _cxx()
+    with open(folder / f"direct_{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if lib.exists():
+            return CompiledLibrary(lib, key, False, 0.0, 0.0)
+        with tempfile.TemporaryDirectory(prefix="fieldplan-direct-") as tmp:
+            t0 = time.perf_counter()
+            kernels, driver = _kernel_source(s)
+            (Path(tmp) / "kernels.c").write_text(kernels)
+            (Path(tmp) / "driver.cpp").write_text(driver)
+            t1 = time.perf_counter()
+            if log is not None:
+                log(f"compiling the direct FATROP driver for this problem shape ({key}) ...")
+            out = Path(tmp) / lib.name
+            cas = casadi_folder()
+            cmd = [cxx, opt_level(), "-fPIC", "-shared", "-x", "c", f"{tmp}/kernels.c",
+                   "-x", "c++", f"{tmp}/driver.cpp", "-o", str(out), f"-I{cas / 'include'}",
+                   f"-L{cas}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{cas}", "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling the direct FATROP driver failed: "
+                                   f"{proc.stderr[-600:]}")
+            t2 = time.perf_counter()
+            _install(out, lib)
+    return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
+
+
+_P = ctypes.POINTER(ctypes.c_double)
+
+
+def _ptr(a: np.ndarray) -> Any:
+    return a.ctypes.data_as(_P)
+
+
+class DirectSolver:
+    """A compiled driver called like the CasADi solver :func:`run_fatrop` expects:
+    ``solver(x0=, lbx=, ubx=, lbg=, ubg=, p=)`` returns ``x``, ``lam_x``, ``lam_g``;
+    :meth:`stats` gives the last solve's ``success``, ``iter_count``,
+    ``unified_return_status`` and FATROP's timings under ``"fatrop"``."""
+
+    def __init__(self, path: Path, shape: Shape, options: dict[str, Any]) -> None:
+        self.lib = ctypes.CDLL(str(path))
+        self.layout = StageLayout.of(shape)
+        fn = self.lib.fieldplan_direct_solve
+        fn.restype = ctypes.c_int
+        fn.argtypes = [_P] * 6 + [ctypes.POINTER(ctypes.c_int), ctypes.c_int,
+                                  ctypes.POINTER(ctypes.c_char_p), _P, _P, _P, _P, _P]
+        self._fn = fn
+        self.options = dict(options)
+        self._stats: dict[str, Any] = {}
+
+    def __call__(self, *, x0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray,
+                 ubg: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:
+        lay = self.layout
+        f64 = lambda v, n: np.ascontiguousarray(np.broadcast_to(  # noqa: E731
+            np.asarray(v, dtype=np.float64), (n,)))
+        ins = [f64(x0, lay.n_w), f64(lbx, lay.n_w), f64(ubx, lay.n_w), f64(lbg, lay.n_g),
+               f64(ubg, lay.n_g), f64(p, lay.shape.n_params)]
+        row0 = np.ascontiguousarray(lay.row_starts(), dtype=np.int32)
+        names = list(self.options)
+        c_names = (ctypes.c_char_p * max(len(names), 1))(*[n.encode() for n in names])
+        values = np.array([float(self.options[n]) for n in names] + [0.0])
+        w, lam_w = np.zeros(lay.n_w), np.zeros(lay.n_w)
+        lam_g, st = np.zeros(lay.n_g), np.full(len(_STATS) + 2, np.nan)
+        ret = self._fn(*[_ptr(a) for a in ins], row0.ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                       len(names), c_names, _ptr(values), _ptr(w), _ptr(lam_w), _ptr(lam_g),
+                       _ptr(st))
+        if ret <= -100:
+            raise ValueError(f"FATROP has no option {names[-100 - ret]!r}")
+        if ret in (-2, -3):
+            raise RuntimeError("FATROP's solver could not be set up for the direct driver "
+                               f"(code {ret})")
+        flag = int(st[10]) if np.isfinite(st[10]) else len(RETURN_FLAGS) - 1
+        name = RETURN_FLAGS[flag] if 0 <= flag < len(RETURN_FLAGS) else "Unknown"
+        self._stats = {
+            "success": ret == 0,
+            "return_status": int(ret),
+            "unified_return_status": "exception" if ret == -1 else name,
+            "iter_count": int(st[9]) if np.isfinite(st[9]) else 0,
+            "fatrop": {k: float(st[i]) for i, k in enumerate(_STATS)},
+        }
+        if ret == -1:  # an exception ended FATROP (a stop): no solution to read
+            raise RuntimeError("FATROP ended with an exception")
+        return {"x": w, "lam_x": lam_w, "lam_g": lam_g}
+
+    def stats(self) -> dict[str, Any]:
+        """The last solve's statistics."""
+        return self._stats
+
+
+#: One solve at a time per library in a process (its guard and stage data are global).
+_LOCKS: dict[str, threading.Lock] = {}
+
+
+def solve_direct(
+    tr: Transcription,
+    guess: InitialGuess,
+    progress: Callable[[Any], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    deadline: float | None = None,
+) -> tuple[np.ndarray, str, int, dict[str, Any]]:
+    """:func:`fieldplan.solvers.fatrop.solve_fatrop` with the direct driver: same start,
+    bounds, screening, options, stop and deadline, IPOPT fallback and record."""
+    start = time.perf_counter()
+    scenario = tr.scenario
+    if deadline is None and scenario.plan.time_limit is not None:
+        deadline = time.monotonic() + scenario.plan.time_limit
+    shape: Shape = tr.options["_fatrop_shape"]
+    lay = StageLayout.of(shape)
+    extra: dict[str, Any] = {"fatrop_driver": "direct"}
+    state = blasfeo.ensure_loaded(quiet=progress is None)
+    extra["blasfeo"] = {"tuned": state.tuned, "target": state.target, "note": state.note}
+
+    def log(msg: str) -> None:
+        if progress is not None:
+            import sys
+
+            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
+
+    lib = slot_copy(direct_library(shape, log), int(tr.options.get("_slot", 0)))
+    extra["compile_time"] = lib.compile_time + lib.generate_time
+    extra["compiled"] = lib.compiled
+    extra["kernel_cache"] = str(lib.path)
+    t1 = time.perf_counter()
+    z0, from_plan = initial_point(tr, guess)
+    extra["warm_start_time"] = time.perf_counter() - t1
+    perm = lay.from_fast(tr)
+    w0 = z0[perm]
+    lbw, ubw = tr.lbx[perm], tr.ubx[perm]
+    lbg, ubg = lay.bounds_g()
+    pv = parameters(scenario, tr.model, tr.scaling)
+    t2 = time.perf_counter()
+    opts = solver_options(shape, scenario, warm=from_plan)["fatrop"]
+    solver = DirectSolver(lib.path, shape, opts)
+    guard = _Guard(lib.path, lay.n_w)
+    extra["solver_from_cache"] = not lib.compiled
+    extra["setup_time"] = time.perf_counter() - t2
+    extra["blasfeo_in_use"] = blasfeo.in_use()
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    done = [0]
+
+    def on_iteration(it: int, w: np.ndarray) -> None:
+        if progress is None:
+            return
+        z = w[inverse]
+        obj = float(np.sum(z[tr.blocks.slice("V")] ** 2))
+        progress(Progress(done[0] + it, obj, tr.violation(z), time.perf_counter() - start))
+
+    lock = _LOCKS.setdefault(str(lib.path), threading.Lock())
+
+    def solve_once(args: dict[str, Any]) -> FatropSolve | None:
+        wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
+        if not lock.acquire(timeout=wait):
+            return None
+        res = None
+        try:
+            res = run_fatrop(
+                solver, guard, args, deadline=deadline,  # type: ignore[arg-type]
+                on_iteration=on_iteration if progress is not None else None,
+                should_stop=should_stop, max_iter=scenario.plan.max_iter, lock=lock,
+            )
+        finally:
+            if res is None or not res.abandoned:
+                lock.release()
+        return res
+
+    screened = screen_bounds(w0, lbw, ubw, lay.x_index(np.arange(shape.n_knots)))
+    extra["screened_bounds"] = screened.n_dropped
+    args = {"x0": w0, "lbx": screened.lower, "ubx": screened.upper, "lbg": lbg, "ubg": ubg,
+            "p": pv}
+    first = solve_once(args)
+    solves = [first]
+    bad = np.zeros(0, dtype=np.int64)
+    if first is not None and first.status == "Solve_Succeeded":
+        bad = crossed(first.w, screened, lbw, ubw)
+    if first is not None and len(bad):
+        log(f"the plan crossed {len(bad)} state bounds left out by screening; "
+            "solving again with every bound")
+        extra["screening"] = f"crossed {len(bad)} dropped bounds: solved again with all"
+        done[0] = first.iterations
+        solves.append(solve_once(dict(args, x0=np.clip(first.w, lbw, ubw), lbx=lbw,
+                                      ubx=ubw)))
+    res = solves[-1]
+    if res is None:
+        z0 = np.clip(w0, lbw, ubw)[inverse]
+        extra["fatrop_status"] = "Maximum_WallTime_Exceeded"
+        return z0, "Maximum_WallTime_Exceeded", done[0], extra
+    fsts = [r.stats["fatrop"] for r in solves if r is not None
+            and isinstance(r.stats.get("fatrop"), dict)]
+    extra["fatrop_time"] = {
+        "search_direction": float(sum(f.get("compute_sd_time", math.nan) for f in fsts)),
+        "evaluation": float(sum(v for f in fsts for k, v in f.items()
+                                if k.startswith("eval_") and k.endswith("_time"))),
+        "total": float(sum(f.get("time_total", math.nan) for f in fsts)),
+    } if fsts else dict.fromkeys(("search_direction", "evaluation", "total"), math.nan)
+    z = res.w[inverse]
+    status, iterations = res.status, done[0] + res.iterations
+    extra["fatrop_status"] = status
+    if status == "Solve_Succeeded" and res.lam_w is not None and res.lam_g is not None:
+        extra["_duals"] = {"method": "fatrop", "x": res.lam_w[inverse], "g": res.lam_g}
+    if tr.options.get("_no_fallback"):
+        pass
+    elif status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
+                        "Maximum_Iterations_Exceeded"):
+        log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
+        extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
+        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop, deadline=deadline)
+        iterations += it2
+        extra.update({f"ipopt_{k}": v for k, v in fx.items() if not k.startswith("_")})
+        tr.options["solver_name"] = "fatrop+ipopt"
+    return z, status, iterations, extra
+
+
+__all__ = ["DirectSolver", "direct_library", "solve_direct"]
