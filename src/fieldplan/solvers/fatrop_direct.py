@@ -37,8 +37,7 @@ import numpy as np
 from ..initializers import InitialGuess
 from ..progress import Progress
 from . import blasfeo, stage_c
-from .compiled import _install, cache_dir, opt_level, shape_key, slot_copy
-from .compiled import CompiledLibrary
+from .compiled import CompiledLibrary, _install, cache_dir, opt_level, shape_key, slot_copy
 from .fast_ipopt import initial_point, solve_fast
 from .fatrop import Shape, StageLayout, _kernels, parameters, solver_options
 from .fatrop_direct_c import driver_source
