@@ -86,3 +86,16 @@ def test_direct_driver_stops_with_the_last_iterate(monkeypatch) -> None:
     assert 3 <= seen[-1].iteration < full.solver.iterations
     assert plan.cost == pytest.approx(seen[-1].objective, rel=1e-12)
     assert "fallback" not in plan.solver.extra
+
+
+def test_element_writes_equal_whole_blocks(monkeypatch) -> None:
+    """The driver's two ways of filling FATROP's matrices (single entries in BLASFEO's panel
+    layout after a first whole write, or every block packed whole) give the same solve."""
+    s = _disc_goals()
+    fast = _plan(monkeypatch, s, "direct")
+    monkeypatch.setenv("FIELDPLAN_DIRECT_PACK", "1")
+    packed = _plan(monkeypatch, s, "direct")
+    assert fast.solver.extra["direct_panel"] in (4, 8)
+    assert packed.solver.extra["direct_panel"] == 0
+    assert packed.solver.iterations == fast.solver.iterations
+    assert packed.cost == pytest.approx(fast.cost, rel=1e-12)

@@ -46,7 +46,7 @@ from .screening import crossed, screen_bounds
 from .transcription import Transcription
 
 #: Version of the driver's C code: part of its compile-cache key.
-DRIVER_VERSION = 1
+DRIVER_VERSION = 5
 
 #: FATROP's return flags (``IpSolverReturnFlag``), by value.
 RETURN_FLAGS = ("Success", "MaxIterExceeded", "StopAtAcceptablePoint", "LocalInfeasibility",
@@ -185,6 +185,7 @@ class DirectSolver:
             "unified_return_status": "exception" if ret == -1 else name,
             "iter_count": int(st[9]) if np.isfinite(st[9]) else 0,
             "fatrop": {k: float(st[i]) for i, k in enumerate(_STATS)},
+            "panel": int(self.lib.fieldplan_direct_panel()),
         }
         if ret == -1:  # an exception ended FATROP (a stop): no solution to read
             raise RuntimeError("FATROP ended with an exception")
@@ -300,7 +301,10 @@ def solve_direct(
         "evaluation": float(sum(v for f in fsts for k, v in f.items()
                                 if k.startswith("eval_") and k.endswith("_time"))),
         "total": float(sum(f.get("time_total", math.nan) for f in fsts)),
+        "parts": {k: float(sum(f.get(k, math.nan) for f in fsts)) for k in _STATS},
     } if fsts else dict.fromkeys(("search_direction", "evaluation", "total"), math.nan)
+    # BLASFEO's panel size the driver wrote matrix entries with (0: whole blocks packed)
+    extra["direct_panel"] = solver.stats().get("panel")
     z = res.w[inverse]
     status, iterations = res.status, done[0] + res.iterations
     extra["fatrop_status"] = status

@@ -49,6 +49,7 @@ _DRIVER = r"""
 /* fieldplan: FATROP's C OCP interface on the per-stage kernels (fatrop_direct_c.py) */
 #include <math.h>
 #include <signal.h>
+#include <stdlib.h>
 #include <string.h>
 #include <time.h>
 #include <stdexcept>
@@ -105,6 +106,57 @@ static casadi_real* fd_res[8];
 static casadi_int fd_iw[FD_SZIW + 1];
 static casadi_real fd_w[FD_SZW + 1];
 static double fd_mat[FD_LD * FD_MAXCOL];
+
+/* Writing single elements of FATROP's matrices, where the loaded BLASFEO's layout is known:
+   panel-major with panel size fd_ps (found by fd_layout; 0: unknown, then every block is
+   written whole by blasfeo_pack_dmat). A stage's matrix is written whole the first time it
+   is seen in a solve; later only its structural nonzeros and last row are rewritten (FATROP
+   copies the blocks before it factorizes them and writes only their last rows itself). */
+static int fd_ps = 0;
+enum { FD_BABT, FD_RSQ, FD_GEQ, FD_GIN, FD_KINDS };
+#define FD_SLOTS 4  /* FATROP keeps more than one copy of each matrix */
+static const void* fd_seen[FD_KINDS][FD_N][FD_SLOTS][2];
+
+static void fd_layout(void) {
+  const int m = 13, n = 5;
+  double a[13 * 5];
+  struct blasfeo_dmat t;
+  int i, j, ps, ok;
+  for (i = 0; i < m * n; ++i) a[i] = 1.0 + i;
+  blasfeo_allocate_dmat(m, n, &t);
+  blasfeo_pack_dmat(m, n, a, m, &t, 0, 0);
+  fd_ps = 0;
+  for (ps = 4; ps <= 8 && !fd_ps; ps *= 2) {
+    ok = 1;
+    for (j = 0; j < n; ++j)
+      for (i = 0; i < m; ++i)
+        ok &= t.pA[(i & ~(ps - 1)) * t.cn + j * ps + (i & (ps - 1))] == a[j * m + i];
+    if (ok) fd_ps = ps;
+  }
+  blasfeo_free_dmat(&t);
+}
+
+static inline double& fd_el(struct blasfeo_dmat* s, int i, int j) {
+  return s->pA[(i & ~(fd_ps - 1)) * s->cn + j * fd_ps + (i & (fd_ps - 1))];
+}
+
+/* whether stage k's matrix of this kind was written whole before in this solve (and then
+   only its nonzeros are rewritten); marks it as written */
+static int fd_known(int kind, int k, struct blasfeo_dmat* s, int m, int n) {
+  int i;
+  if (!fd_ps || s->m < m || s->n < n) return 0;
+  const void** seen;
+  for (i = 0; i < FD_SLOTS && fd_seen[kind][k][i][0]; ++i)
+    if (fd_seen[kind][k][i][0] == (const void*) s && fd_seen[kind][k][i][1] == s->pA) {
+      s->use_dA = 0;
+      return 1;
+    }
+  if (i == FD_SLOTS) i = FD_SLOTS - 1;  /* full: the last slot is reused */
+  seen = fd_seen[kind][k][i];
+  seen[0] = s;
+  seen[1] = s->pA;
+  return 0;
+}
 
 static void fd_call(fd_fun f, const double* a0, const double* a1, const double* a2,
                     double* out) {
@@ -206,6 +258,12 @@ static int fd_BAbt(const double* x1, const double* u, const double* x, const dou
   fd_local(loc, x, u, x1);
   fd_call(fp_stage_j, loc, fd.p, 0, nz);
   fd_call(fp_stage_g, loc, fd.p, 0, val);
+  if (fd_known(FD_BABT, k, res, ld, FD_NX)) {
+    for (i = 0; i < FD_SJ; ++i)
+      if (fd_sj_c[i] < FD_NS) fd_el(res, fd_fl(fd_sj_c[i], nu), fd_sj_r[i]) = -nz[i];
+    for (i = 0; i < FD_NX; ++i) fd_el(res, ld - 1, i) = -val[i];
+    return 0;
+  }
   memset(m, 0, sizeof(double) * ld * FD_NX);
   for (i = 0; i < FD_SJ; ++i)  /* our row x_{k+1} - Phi: dPhi = -J; the x_{k+1} columns are I */
     if (fd_sj_c[i] < FD_NS) m[fd_sj_r[i] * ld + fd_fl(fd_sj_c[i], nu)] -= nz[i];
@@ -240,8 +298,21 @@ static void fd_constraints(const double* u, const double* x, struct blasfeo_dmat
   double* m = fd_mat;
   int i, c;
   if (np + nv == 0) return;
-  if (res) memset(m, 0, sizeof(double) * ld * (np + nv));
   if (np) fd_path(x, k, pv, res ? jac : 0);
+  if (res && fd_known(eq ? FD_GEQ : FD_GIN, k, res, ld, np + nv)) {
+    for (i = 0; i < np; ++i) {
+      const int r = pl[ps[k] + i];
+      for (c = 0; c < FD_NX; ++c) fd_el(res, nu + c, i) = jac[r * FD_NX + c];
+      fd_el(res, n, i) = pv[r] - (eq ? fd.lbg[fd.pbase[k] + r] : 0.0);
+    }
+    for (i = 0; i < nv; ++i) {
+      const int j = vl[vs[k] + i];
+      fd_el(res, fd_fl(j, nu), np + i) = 1.0;
+      fd_el(res, n, np + i) = fd_var(j, u, x) - (eq ? fd.lbw[k * FD_NS + j] : 0.0);
+    }
+    return;
+  }
+  if (res) memset(m, 0, sizeof(double) * ld * (np + nv));
   for (i = 0; i < np; ++i) {
     const int r = pl[ps[k] + i];
     const double v = pv[r] - (eq ? fd.lbg[fd.pbase[k] + r] : 0.0);
@@ -286,17 +357,25 @@ static int fd_gineq(const double* u, const double* x, const double*, const doubl
 
 /* ---------------------------------------------------------------- Lagrangian */
 
-static int fd_RSQrqt(const double* scale, const double* u, const double* x,
-                     const double* lam_dyn, const double* lam_eq, const double* lam_in,
-                     const double*, const double*, struct blasfeo_dmat* res, int k, void*) {
-  const int nu = fd_nu(k), n = nu + FD_NX, ld = n + 1;
-  const double s = *scale;
-  double* h = fd_mat;
+struct fd_dense {  /* a column-major buffer */
+  double* a;
+  int ld;
+  double& operator()(int r, int c) const { return a[c * ld + r]; }
+};
+struct fd_direct {  /* FATROP's matrix itself */
+  struct blasfeo_dmat* s;
+  double& operator()(int r, int c) const { return fd_el(s, r, c); }
+};
+
+/* adds the stage Lagrangian's Hessian and (last row) gradient into h */
+template <class M>
+static void fd_rsq_fill(M h, double s, const double* u, const double* x, const double* lam_dyn,
+                        const double* lam_eq, const double* lam_in, int k) {
+  const int nu = fd_nu(k), n = nu + FD_NX;
   int i;
-  memset(h, 0, sizeof(double) * ld * n);
   for (i = 0; i < nu; ++i) {  /* the cost sum v^2 */
-    h[i * ld + i] = 2.0 * s;
-    h[i * ld + n] = 2.0 * s * u[i];
+    h(i, i) += 2.0 * s;
+    h(n, i) += 2.0 * s * u[i];
   }
   if (k < FD_N - 1) {  /* lam_dyn^T Phi = (-lam_dyn)^T (x_{k+1} - Phi) + linear */
     double loc[FD_NS + FD_NX], lam[FD_NX], nz[FD_SH + 1], g[FD_NS + FD_NX];
@@ -305,11 +384,11 @@ static int fd_RSQrqt(const double* scale, const double* u, const double* x,
     fd_call(fp_stage_h, loc, lam, fd.p, nz);
     for (i = 0; i < FD_SH; ++i) {
       const int r = fd_fl(fd_sh_r[i], nu), c = fd_fl(fd_sh_c[i], nu);
-      h[c * ld + r] += nz[i];
-      if (r != c) h[r * ld + c] += nz[i];
+      h(r, c) += nz[i];
+      if (r != c) h(c, r) += nz[i];
     }
     fd_call(fp_stage_vjp, loc, lam, fd.p, g);
-    for (i = 0; i < FD_NS; ++i) h[fd_fl(i, nu) * ld + n] += g[i];
+    for (i = 0; i < FD_NS; ++i) h(n, fd_fl(i, nu)) += g[i];
   }
   const int np = fd_npath(k);
   const int ne = fd.peq_s[k + 1] - fd.peq_s[k], ni = fd.pin_s[k + 1] - fd.pin_s[k];
@@ -328,8 +407,8 @@ static int fd_RSQrqt(const double* scale, const double* u, const double* x,
         fd_call(fp_coll_h, x, lp, fd.p, nz);
         for (i = 0; i < FD_CH; ++i) {
           const int a = nu + fd_ch_r[i], b = nu + fd_ch_c[i];
-          h[b * ld + a] += nz[i];
-          if (a != b) h[a * ld + b] += nz[i];
+          h(a, b) += nz[i];
+          if (a != b) h(b, a) += nz[i];
         }
         r0 = FD_NPAIR;
       }
@@ -340,8 +419,8 @@ static int fd_RSQrqt(const double* scale, const double* u, const double* x,
         fd_call(fp_goal_h, x, lp + r0, fd.p, nz);
         for (i = 0; i < FD_GH; ++i) {
           const int a = nu + fd_gh_r[i], b = nu + fd_gh_c[i];
-          h[b * ld + a] += nz[i];
-          if (a != b) h[a * ld + b] += nz[i];
+          h(a, b) += nz[i];
+          if (a != b) h(b, a) += nz[i];
         }
       }
 #endif
@@ -349,14 +428,55 @@ static int fd_RSQrqt(const double* scale, const double* u, const double* x,
       fd_path(x, k, pv, jac);
       for (r = 0; r < np; ++r)
         if (lp[r] != 0.0)
-          for (c = 0; c < FD_NX; ++c) h[(nu + c) * ld + n] += lp[r] * jac[r * FD_NX + c];
+          for (c = 0; c < FD_NX; ++c) h(n, nu + c) += lp[r] * jac[r * FD_NX + c];
     }
   }
   for (i = fd.veq_s[k]; i < fd.veq_s[k + 1]; ++i)  /* bound rows: unit columns */
-    h[fd_fl(fd.veq[i], nu) * ld + n] += lam_eq[ne + i - fd.veq_s[k]];
+    h(n, fd_fl(fd.veq[i], nu)) += lam_eq[ne + i - fd.veq_s[k]];
   for (i = fd.vin_s[k]; i < fd.vin_s[k + 1]; ++i)
-    h[fd_fl(fd.vin[i], nu) * ld + n] += lam_in[ni + i - fd.vin_s[k]];
-  blasfeo_pack_dmat(ld, n, h, ld, res, 0, 0);
+    h(n, fd_fl(fd.vin[i], nu)) += lam_in[ni + i - fd.vin_s[k]];
+}
+
+/* zeroes the entries fd_rsq_fill adds to */
+static void fd_rsq_zero(struct blasfeo_dmat* h, int k) {
+  const int nu = fd_nu(k), n = nu + FD_NX;
+  int i;
+  for (i = 0; i < nu; ++i) fd_el(h, i, i) = 0.0;
+  for (i = 0; i < n; ++i) fd_el(h, n, i) = 0.0;
+  if (k < FD_N - 1)
+    for (i = 0; i < FD_SH; ++i) {
+      const int r = fd_fl(fd_sh_r[i], nu), c = fd_fl(fd_sh_c[i], nu);
+      fd_el(h, r, c) = 0.0;
+      fd_el(h, c, r) = 0.0;
+    }
+#if FD_NPAIR > 0
+  if (k >= 1)
+    for (i = 0; i < FD_CH; ++i) {
+      fd_el(h, nu + fd_ch_r[i], nu + fd_ch_c[i]) = 0.0;
+      fd_el(h, nu + fd_ch_c[i], nu + fd_ch_r[i]) = 0.0;
+    }
+#endif
+#if FD_NGOAL > 0
+  if (k == FD_N - 1)
+    for (i = 0; i < FD_GH; ++i) {
+      fd_el(h, nu + fd_gh_r[i], nu + fd_gh_c[i]) = 0.0;
+      fd_el(h, nu + fd_gh_c[i], nu + fd_gh_r[i]) = 0.0;
+    }
+#endif
+}
+
+static int fd_RSQrqt(const double* scale, const double* u, const double* x,
+                     const double* lam_dyn, const double* lam_eq, const double* lam_in,
+                     const double*, const double*, struct blasfeo_dmat* res, int k, void*) {
+  const int nu = fd_nu(k), n = nu + FD_NX, ld = n + 1;
+  if (fd_known(FD_RSQ, k, res, ld, n)) {
+    fd_rsq_zero(res, k);
+    fd_rsq_fill(fd_direct{res}, *scale, u, x, lam_dyn, lam_eq, lam_in, k);
+    return 0;
+  }
+  memset(fd_mat, 0, sizeof(double) * ld * n);
+  fd_rsq_fill(fd_dense{fd_mat, ld}, *scale, u, x, lam_dyn, lam_eq, lam_in, k);
+  blasfeo_pack_dmat(ld, n, fd_mat, ld, res, 0, 0);
   return 0;
 }
 
@@ -422,6 +542,9 @@ static void fd_classify(const double* lb, const double* ub, int base, int count,
   }
 }
 
+/* the panel size the last solve wrote single elements with (0: blocks packed whole) */
+extern "C" CASADI_SYMBOL_EXPORT int fieldplan_direct_panel(void) { return fd_ps; }
+
 /* stats: compute_sd, duinf, eval_hess, eval_jac, eval_cv, eval_grad, eval_obj,
    initialization, total (s), iterations, return flag */
 extern "C" CASADI_SYMBOL_EXPORT int fieldplan_direct_solve(
@@ -432,6 +555,9 @@ extern "C" CASADI_SYMBOL_EXPORT int fieldplan_direct_solve(
   struct FatropOcpCSolver* solver = 0;
   int k, i, ret, neq = 0, nin = 0, nveq = 0, nvin = 0;
   memcpy(fd.p, p, sizeof(double) * FD_NP);
+  memset(fd_seen, 0, sizeof(fd_seen));
+  if (getenv("FIELDPLAN_DIRECT_PACK")) fd_ps = 0;  /* every block packed whole (for tests) */
+  else fd_layout();
   fd.w0 = w0; fd.lbw = lbw; fd.ubw = ubw; fd.lbg = lbg; fd.ubg = ubg;
   for (k = 0; k < FD_N; ++k) {
     fd.dyn0[k] = row0[k];
