@@ -99,3 +99,22 @@ def test_element_writes_equal_whole_blocks(monkeypatch) -> None:
     assert packed.solver.extra["direct_panel"] == 0
     assert packed.solver.iterations == fast.solver.iterations
     assert packed.cost == pytest.approx(fast.cost, rel=1e-12)
+
+
+def test_without_a_cxx_compiler_casadis_interface_is_used(monkeypatch, tmp_path) -> None:
+    """The direct driver is the default; where it cannot be built the solve goes through
+    CasADi's FATROP interface, and the record says why."""
+    from fieldplan.solvers import fatrop_direct
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.delenv("FIELDPLAN_FATROP_DRIVER", raising=False)
+
+    def no_compiler() -> str:
+        raise RuntimeError("no C++ compiler (c++) to compile the direct FATROP driver")
+
+    monkeypatch.setattr(fatrop_direct, "_cxx", no_compiler)
+    s = _swap()
+    plan = plan_scenario(s, method="fatrop", quiet=True)
+    assert plan.status.ok and verify_plan(s, plan).ok
+    assert plan.solver.extra["fatrop_driver"] == "casadi"
+    assert "no C++ compiler" in plan.solver.extra["driver_unavailable"]

@@ -17,6 +17,7 @@ def test_a_compiled_shape_is_loaded_ahead_and_the_solve_takes_it(tmp_path, monke
     from fieldplan.solvers import fatrop
 
     monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_FATROP_DRIVER", "casadi")  # the driver with a CasADi solver
     monkeypatch.setattr(fatrop, "_LOADED", {})
     s = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05)
     shape = fatrop.Shape.of(s, build_model(s))

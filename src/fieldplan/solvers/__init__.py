@@ -140,8 +140,12 @@ class FatropBackend:
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
-        from .fatrop import build_fatrop
+        from .fatrop import build_fatrop, direct_driver
 
+        if direct_driver():
+            from .fatrop_direct import build_fatrop_direct
+
+            return build_fatrop_direct(scenario, model)
         return build_fatrop(scenario, model)
 
 
@@ -238,9 +242,10 @@ def prefetch(scenario: Scenario, model: Model, warm: bool = False) -> None:
     except ValueError:  # no method: the solve says so
         return
     if backend.name == "fatrop":
-        from .fatrop import Shape, prefetch_solver
+        from .fatrop import Shape, direct_driver, prefetch_solver
 
-        prefetch_solver(Shape.of(scenario, model), scenario, warm=warm)
+        if not direct_driver():  # the direct driver loads no CasADi solver
+            prefetch_solver(Shape.of(scenario, model), scenario, warm=warm)
 
 
 def build_transcription(

@@ -571,11 +571,42 @@ def _load_or_set_up(lib: CompiledLibrary, opts: dict[str, Any],
 
 
 def direct_driver() -> bool:
-    """Whether ``FIELDPLAN_FATROP_DRIVER=direct`` asks for the direct driver."""
-    return os.environ.get("FIELDPLAN_FATROP_DRIVER", "").strip().lower() == "direct"
+    """Whether the direct driver (:mod:`fieldplan.solvers.fatrop_direct`) is to be used:
+    the default; ``FIELDPLAN_FATROP_DRIVER=casadi`` asks for CasADi's FATROP interface."""
+    return os.environ.get("FIELDPLAN_FATROP_DRIVER", "").strip().lower() != "casadi"
 
 
-def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
+@dataclass(frozen=True)
+class FatropDriver:
+    """How a FATROP solve gets its compiled library and its solver.
+
+    Attributes
+    ----------
+    name
+        Recorded as ``extra["fatrop_driver"]``.
+    library
+        ``library(shape, log)``: the shape's compiled library (cached, or compiled now);
+        raises RuntimeError when it cannot be built.
+    solver
+        ``solver(lib, shape, options)``: a callable solver (``solver(x0=, lbx=, ...)``, with
+        ``stats()``), as :func:`~fieldplan.solvers.fatrop_run.run_fatrop` runs it, and
+        whether it came from a cache.
+    record
+        What to add to ``extra`` after a solve, from the solver.
+    """
+
+    name: str
+    library: Callable[[Shape, Callable[[str], None] | None], CompiledLibrary]
+    solver: Callable[[CompiledLibrary, Shape, dict[str, Any]], tuple[Any, bool]]
+    record: Callable[[Any], dict[str, Any]] | None = None
+
+
+#: CasADi's ``nlpsol("fatrop")`` on the library of :func:`compiled_nlp`.
+CASADI_DRIVER = FatropDriver("casadi", compiled_nlp, lambda lib, s, opts: load_solver(lib, opts))
+
+
+def build_fatrop(scenario: Scenario, model: Model,
+                 driver: FatropDriver = CASADI_DRIVER) -> Transcription:
     """The FATROP method's transcription.
 
     The fast method's :class:`~fieldplan.solvers.transcription.Transcription` (same scaled
@@ -589,11 +620,11 @@ def build_fatrop(scenario: Scenario, model: Model) -> Transcription:
     tr.options["solver_name"] = "fatrop"
     shape = Shape.of(scenario, model)
     tr.options["_fatrop_shape"] = shape
-    if not direct_driver():  # the direct driver does not use CasADi's solver
+    if driver is CASADI_DRIVER:  # the direct driver does not use CasADi's solver
         prefetch_solver(shape, scenario)
     tr.build_time += time.perf_counter() - t0 - tr.build_time
     tr.solve = lambda guess, progress=None, should_stop=None, deadline=None: solve_fatrop(
-        tr, guess, progress, should_stop, deadline
+        tr, guess, progress, should_stop, deadline, driver
     )
     return tr
 
@@ -604,16 +635,14 @@ def solve_fatrop(
     progress: Callable[[Any], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     deadline: float | None = None,
+    driver: FatropDriver = CASADI_DRIVER,
 ) -> tuple[np.ndarray, str, int, dict[str, Any]]:
     """Solve with FATROP from the fast method's warm start; IPOPT if FATROP fails.
 
     ``deadline`` (``time.monotonic``) bounds compile, set-up and solve together (default:
-    the scenario's ``time_limit`` from now). ``FIELDPLAN_FATROP_DRIVER=direct``: FATROP's
-    C interface driven directly (:mod:`fieldplan.solvers.fatrop_direct`)."""
-    if direct_driver():
-        from .fatrop_direct import solve_direct
-
-        return solve_direct(tr, guess, progress, should_stop, deadline)
+    the scenario's ``time_limit`` from now). ``driver``: CasADi's FATROP interface, or
+    FATROP's C interface driven directly (:mod:`fieldplan.solvers.fatrop_direct`); where the
+    direct driver cannot be built (no C++ compiler), CasADi's, logged."""
     start = time.perf_counter()
     scenario = tr.scenario
     if deadline is None and scenario.plan.time_limit is not None:
@@ -630,7 +659,17 @@ def solve_fatrop(
 
             print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
 
-    lib = slot_copy(compiled_nlp(shape, log), int(tr.options.get("_slot", 0)))
+    try:
+        built = driver.library(shape, log)
+    except RuntimeError as exc:
+        if driver is CASADI_DRIVER:
+            raise
+        log(f"{exc}; using CasADi's FATROP interface")
+        extra["driver_unavailable"] = str(exc)
+        driver = CASADI_DRIVER
+        built = driver.library(shape, log)
+    extra["fatrop_driver"] = driver.name
+    lib = slot_copy(built, int(tr.options.get("_slot", 0)))
     extra["compile_time"] = lib.compile_time + lib.generate_time
     extra["compiled"] = lib.compiled
     extra["kernel_cache"] = str(lib.path)
@@ -644,7 +683,7 @@ def solve_fatrop(
     pv = parameters(scenario, tr.model, tr.scaling)
     t2 = time.perf_counter()
     opts = solver_options(shape, scenario, warm=from_plan)
-    solver, extra["solver_from_cache"] = load_solver(lib, opts)
+    solver, extra["solver_from_cache"] = driver.solver(lib, shape, opts)
     guard = _Guard(lib.path, lay.n_w)
     extra["setup_time"] = time.perf_counter() - t2
     extra["blasfeo_in_use"] = blasfeo.in_use()
@@ -707,7 +746,11 @@ def solve_fatrop(
         "evaluation": float(sum(v for f in fsts for k, v in f.items()
                                 if k.startswith("eval_") and k.endswith("_time"))),
         "total": float(sum(f.get("time_total", math.nan) for f in fsts)),
+        "parts": {k: float(sum(f.get(k, math.nan) for f in fsts)) for k in fsts[0]
+                  if k.endswith("_time")},
     } if fsts else dict.fromkeys(("search_direction", "evaluation", "total"), math.nan)
+    if driver.record is not None:
+        extra.update(driver.record(solver))
     z = res.w[inverse]
     status, iterations = res.status, done[0] + res.iterations
     extra["fatrop_status"] = status

@@ -12,20 +12,19 @@ stage's kernels and writes the stage block straight into FATROP's matrix.
 The problem is the one of :mod:`fieldplan.solvers.fatrop` (same variables, rows, bounds,
 parameters, options, screening and IPOPT fallback); the solve runs in a worker thread
 (ctypes releases the GIL) under the same guard (stop flag, deadline, last iterate) and
-watcher (:func:`fieldplan.solvers.fatrop_run.run_fatrop`). It is chosen by
-``FIELDPLAN_FATROP_DRIVER=direct`` (:func:`fieldplan.solvers.fatrop.solve_fatrop`).
+watcher (:func:`fieldplan.solvers.fatrop_run.run_fatrop`). It is the FATROP method's
+default; ``FIELDPLAN_FATROP_DRIVER=casadi`` asks for CasADi's interface instead, which is
+also used, with one line saying so, where no C++ compiler builds this driver.
 """
 
 from __future__ import annotations
 
 import ctypes
 import fcntl
-import math
 import os
 import shutil
 import subprocess
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,15 +33,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..initializers import InitialGuess
-from ..progress import Progress
-from . import blasfeo, stage_c
-from .compiled import CompiledLibrary, _install, cache_dir, opt_level, shape_key, slot_copy
-from .fast_ipopt import initial_point, solve_fast
-from .fatrop import Shape, StageLayout, _kernels, parameters, solver_options
+from ..model import Model
+from ..scenario import Scenario
+from . import stage_c
+from .compiled import CompiledLibrary, _install, cache_dir, opt_level, shape_key
+from .fatrop import FatropDriver, Shape, StageLayout, _kernels, build_fatrop
 from .fatrop_direct_c import driver_source
-from .fatrop_run import FatropSolve, _Guard, run_fatrop
-from .screening import crossed, screen_bounds
 from .transcription import Transcription
 
 #: Version of the driver's C code: part of its compile-cache key.
@@ -196,131 +192,22 @@ class DirectSolver:
         return self._stats
 
 
-#: One solve at a time per library in a process (its guard and stage data are global).
-_LOCKS: dict[str, threading.Lock] = {}
+def _direct_solver(lib: CompiledLibrary, s: Shape,
+                   opts: dict[str, Any]) -> tuple[DirectSolver, bool]:
+    return DirectSolver(lib.path, s, opts["fatrop"]), not lib.compiled
 
 
-def solve_direct(
-    tr: Transcription,
-    guess: InitialGuess,
-    progress: Callable[[Any], None] | None = None,
-    should_stop: Callable[[], bool] | None = None,
-    deadline: float | None = None,
-) -> tuple[np.ndarray, str, int, dict[str, Any]]:
-    """:func:`fieldplan.solvers.fatrop.solve_fatrop` with the direct driver: same start,
-    bounds, screening, options, stop and deadline, IPOPT fallback and record."""
-    start = time.perf_counter()
-    scenario = tr.scenario
-    if deadline is None and scenario.plan.time_limit is not None:
-        deadline = time.monotonic() + scenario.plan.time_limit
-    shape: Shape = tr.options["_fatrop_shape"]
-    lay = StageLayout.of(shape)
-    extra: dict[str, Any] = {"fatrop_driver": "direct"}
-    state = blasfeo.ensure_loaded(quiet=progress is None)
-    extra["blasfeo"] = {"tuned": state.tuned, "target": state.target, "note": state.note}
-
-    def log(msg: str) -> None:
-        if progress is not None:
-            import sys
-
-            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
-
-    lib = slot_copy(direct_library(shape, log), int(tr.options.get("_slot", 0)))
-    extra["compile_time"] = lib.compile_time + lib.generate_time
-    extra["compiled"] = lib.compiled
-    extra["kernel_cache"] = str(lib.path)
-    t1 = time.perf_counter()
-    z0, from_plan = initial_point(tr, guess)
-    extra["warm_start_time"] = time.perf_counter() - t1
-    perm = lay.from_fast(tr)
-    w0 = z0[perm]
-    lbw, ubw = tr.lbx[perm], tr.ubx[perm]
-    lbg, ubg = lay.bounds_g()
-    pv = parameters(scenario, tr.model, tr.scaling)
-    t2 = time.perf_counter()
-    opts = solver_options(shape, scenario, warm=from_plan)["fatrop"]
-    solver = DirectSolver(lib.path, shape, opts)
-    guard = _Guard(lib.path, lay.n_w)
-    extra["solver_from_cache"] = not lib.compiled
-    extra["setup_time"] = time.perf_counter() - t2
-    extra["blasfeo_in_use"] = blasfeo.in_use()
-    inverse = np.empty_like(perm)
-    inverse[perm] = np.arange(len(perm))
-    done = [0]
-
-    def on_iteration(it: int, w: np.ndarray) -> None:
-        if progress is None:
-            return
-        z = w[inverse]
-        obj = float(np.sum(z[tr.blocks.slice("V")] ** 2))
-        progress(Progress(done[0] + it, obj, tr.violation(z), time.perf_counter() - start))
-
-    lock = _LOCKS.setdefault(str(lib.path), threading.Lock())
-
-    def solve_once(args: dict[str, Any]) -> FatropSolve | None:
-        wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
-        if not lock.acquire(timeout=wait):
-            return None
-        res = None
-        try:
-            res = run_fatrop(
-                solver, guard, args, deadline=deadline,  # type: ignore[arg-type]
-                on_iteration=on_iteration if progress is not None else None,
-                should_stop=should_stop, max_iter=scenario.plan.max_iter, lock=lock,
-            )
-        finally:
-            if res is None or not res.abandoned:
-                lock.release()
-        return res
-
-    screened = screen_bounds(w0, lbw, ubw, lay.x_index(np.arange(shape.n_knots)))
-    extra["screened_bounds"] = screened.n_dropped
-    args = {"x0": w0, "lbx": screened.lower, "ubx": screened.upper, "lbg": lbg, "ubg": ubg,
-            "p": pv}
-    first = solve_once(args)
-    solves = [first]
-    bad = np.zeros(0, dtype=np.int64)
-    if first is not None and first.status == "Solve_Succeeded":
-        bad = crossed(first.w, screened, lbw, ubw)
-    if first is not None and len(bad):
-        log(f"the plan crossed {len(bad)} state bounds left out by screening; "
-            "solving again with every bound")
-        extra["screening"] = f"crossed {len(bad)} dropped bounds: solved again with all"
-        done[0] = first.iterations
-        solves.append(solve_once(dict(args, x0=np.clip(first.w, lbw, ubw), lbx=lbw,
-                                      ubx=ubw)))
-    res = solves[-1]
-    if res is None:
-        z0 = np.clip(w0, lbw, ubw)[inverse]
-        extra["fatrop_status"] = "Maximum_WallTime_Exceeded"
-        return z0, "Maximum_WallTime_Exceeded", done[0], extra
-    fsts = [r.stats["fatrop"] for r in solves if r is not None
-            and isinstance(r.stats.get("fatrop"), dict)]
-    extra["fatrop_time"] = {
-        "search_direction": float(sum(f.get("compute_sd_time", math.nan) for f in fsts)),
-        "evaluation": float(sum(v for f in fsts for k, v in f.items()
-                                if k.startswith("eval_") and k.endswith("_time"))),
-        "total": float(sum(f.get("time_total", math.nan) for f in fsts)),
-        "parts": {k: float(sum(f.get(k, math.nan) for f in fsts)) for k in _STATS},
-    } if fsts else dict.fromkeys(("search_direction", "evaluation", "total"), math.nan)
-    # BLASFEO's panel size the driver wrote matrix entries with (0: whole blocks packed)
-    extra["direct_panel"] = solver.stats().get("panel")
-    z = res.w[inverse]
-    status, iterations = res.status, done[0] + res.iterations
-    extra["fatrop_status"] = status
-    if status == "Solve_Succeeded" and res.lam_w is not None and res.lam_g is not None:
-        extra["_duals"] = {"method": "fatrop", "x": res.lam_w[inverse], "g": res.lam_g}
-    if tr.options.get("_no_fallback"):
-        pass
-    elif status not in ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
-                        "Maximum_Iterations_Exceeded"):
-        log(f"FATROP ended with {status} after {iterations} iterations; solving with IPOPT")
-        extra["fallback"] = f"FATROP ended with {status}: IPOPT (fast method)"
-        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop, deadline=deadline)
-        iterations += it2
-        extra.update({f"ipopt_{k}": v for k, v in fx.items() if not k.startswith("_")})
-        tr.options["solver_name"] = "fatrop+ipopt"
-    return z, status, iterations, extra
+#: The direct driver, as :func:`fieldplan.solvers.fatrop.solve_fatrop` takes it: the same
+#: start, bounds, screening, options, guard, stop and deadline, IPOPT fallback and record
+#: as CasADi's interface, with ``extra["direct_panel"]`` (BLASFEO's panel size the matrix
+#: entries were written with; 0: whole blocks packed).
+DIRECT_DRIVER = FatropDriver("direct", direct_library, _direct_solver,
+                             lambda solver: {"direct_panel": solver.stats().get("panel")})
 
 
-__all__ = ["DirectSolver", "direct_library", "solve_direct"]
+def build_fatrop_direct(scenario: Scenario, model: Model) -> Transcription:
+    """:func:`fieldplan.solvers.fatrop.build_fatrop` with the direct driver."""
+    return build_fatrop(scenario, model, driver=DIRECT_DRIVER)
+
+
+__all__ = ["DIRECT_DRIVER", "DirectSolver", "build_fatrop_direct", "direct_library"]
