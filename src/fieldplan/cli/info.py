@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,11 +46,23 @@ def solver_info() -> list[tuple[str, str]]:
         rows.append(("blasfeo", f"CasADi's generic copy ({state.note})"))
     ok = state.tuned and mapped == [state.path]
     rows.append(("blasfeo in use", ", ".join(mapped) + (" (checked)" if ok else "")))
+    from ..solvers.fatrop import direct_driver
+
+    cxx = shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+    if not direct_driver():
+        rows.append(("fatrop driver", "CasADi's nlpsol interface (FIELDPLAN_FATROP_DRIVER)"))
+    elif cxx is None:
+        rows.append(("fatrop driver", "CasADi's nlpsol interface (no C++ compiler for the "
+                     "direct driver)"))
+    else:
+        rows.append(("fatrop driver", f"direct, on FATROP's C interface (compiled with {cxx})"))
     folder = cache_dir()
     libs = sorted(folder.glob("fatrop_*.so")) if folder.exists() else []
-    size = sum(p.stat().st_size for p in libs) / 1e6
-    rows.append(("compile cache", f"{folder} ({len(libs)} compiled shapes, {size:.0f} MB; "
-                 f"kernels compiled with {opt_level()})"))
+    direct = sorted(folder.glob("direct_*.so")) if folder.exists() else []
+    size = sum(p.stat().st_size for p in libs + direct) / 1e6
+    rows.append(("compile cache", f"{folder} ({len(direct)} direct drivers, {len(libs)} "
+                 f"CasADi-interface libraries, {size:.0f} MB; kernels compiled with "
+                 f"{opt_level()})"))
     return rows
 
 
