@@ -292,7 +292,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     scenario = _scenario(args.scenario)
     data = recorded_run(read_json(args.run), args.run, delay=args.delay)
     def progress(window: int, fit: Any) -> None:
-        print(f"windows of {window} samples: c {fit.c[0]:.5e}, b {1e3 * fit.b[0]:.3f} mm, "
+        what = f"{window}-sample windows joined" if fit.joined else f"windows of {window} samples"
+        print(f"{what}: c {fit.c[0]:.5e}, b {1e3 * fit.b[0]:.3f} mm, "
               f"damping {fit.damping:.5f} N s/m, residual RMS {1e3 * fit.rms:.3f} mm",
               file=sys.stderr, flush=True)
 

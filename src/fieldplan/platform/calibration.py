@@ -60,6 +60,8 @@ from ..scenario import Scenario
 IDENTIFIABLE = 0.01
 #: Most residual evaluations of one fit (one window length).
 MAX_NFEV = 200
+#: Most Gauss-Newton steps of the fit with the windows joined.
+MAX_JOINED_ITER = 30
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,7 @@ class Calibration:
     nfev: int
     status: int
     windows: tuple[int, ...] = ()
+    joined: bool = False
 
     def report(self) -> str:
         """A table of the fit."""
@@ -162,6 +165,7 @@ class Calibration:
             f"{self.samples} positions; {self.nfev} evaluations"
             + (f"; shooting windows of {', '.join(map(str, self.windows))} samples in turn"
                if self.windows else "")
+            + ("; then the windows joined (one trajectory per object)" if self.joined else "")
         )
         return "\n".join(lines)
 
@@ -280,6 +284,10 @@ class _Problem:
 
     def simulate(self, theta: np.ndarray) -> np.ndarray:
         """``(B, W+1, D)`` positions of every window."""
+        return self.integrate(theta)[0]
+
+    def integrate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, W+1, D)`` positions of every window and ``(B, 2D)`` its state at the end."""
         c, b, damp, states = self.unpack(theta)
         me = self.me[self.objs][:, None]
         dim, ts = self.dim, self.ts
@@ -306,7 +314,7 @@ class _Problem:
             p = p + ts / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
             vel = vel + ts / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
             out[:, i + 1] = p
-        return out
+        return out, np.concatenate([p, vel], axis=1)
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         r = (self.simulate(theta) - self.target) * self.mask[..., None]
@@ -381,13 +389,162 @@ def _fit(problem: _Problem, phys0: np.ndarray | None = None) -> tuple[Any, np.nd
     return res, np.sqrt(np.clip(np.diag(cov)[: problem.n_phys], 0.0, None))
 
 
+@dataclass
+class _JoinedFit:
+    """The result of :func:`_fit_joined`, with the fields of ``least_squares``' result that
+    :func:`_result` reads."""
+
+    x: np.ndarray
+    fun: np.ndarray
+    cost: float
+    nfev: int
+    status: int
+    joined: bool = True
+
+
+def _chains(problem: _Problem) -> list[list[int]]:
+    """The windows of ``problem`` in chains: one object's windows that follow each other
+    without a gap (the next starts where the last ends), in time order."""
+    order = np.lexsort((problem.starts, problem.objs))
+    chains: list[list[int]] = []
+    for k in order.tolist():
+        last = chains[-1][-1] if chains else None
+        if (
+            last is not None
+            and problem.objs[last] == problem.objs[k]
+            and problem.starts[last] + problem.window == problem.starts[k]
+        ):
+            chains[-1].append(k)
+        else:
+            chains.append([k])
+    return chains
+
+
+def _fit_joined(
+    problem: _Problem, theta: np.ndarray
+) -> tuple[_JoinedFit, np.ndarray] | None:
+    """Refit with the windows of each chain joined: a window starts at the state the one
+    before it ends in (multiple shooting with its continuity conditions), so each chain of
+    windows is one simulated trajectory with one free initial state.
+
+    Condensed Gauss-Newton from ``theta`` (a fit of the windows apart): each step linearizes
+    the residuals and the windows' end states in the constants and the window states, writes
+    every later window's state change through the continuity conditions as a function of the
+    chain's first state and the constants, and solves the linear least squares in those
+    alone (a chain's first state, the constants); the step is halved while it does not lower
+    the residuals plus the continuity defects. Jacobians by central differences. Returns
+    ``None`` when a step cannot be computed (a singular or non-finite system): the caller
+    keeps the fit of the windows apart.
+    """
+    npx, dim = problem.n_phys, problem.dim
+    nb, ns = len(problem.starts), 2 * dim
+    g = problem.n_groups
+    lo = np.full(npx, -np.inf)
+    hi = np.full(npx, np.inf)
+    lo[: 2 * g], hi[: 2 * g] = -0.5, 1.0
+    lo[2 * g], hi[2 * g] = 0.0, 1.0
+    chains = _chains(problem)
+    nc = len(chains)
+    mask = problem.mask[..., None]
+    hp = np.full(npx, 1e-6)
+    hx = np.concatenate([np.full(dim, 1e-7), np.full(dim, 1e-6)])  # m, m/s
+    tscale = np.concatenate([np.ones(dim), np.full(dim, problem.ts)])  # velocity defects in m
+    phys = np.clip(theta[:npx].copy(), lo, hi)
+    states = theta[npx:].reshape(nb, ns).copy()
+
+    def run(ph: np.ndarray, st: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, end = problem.integrate(np.concatenate([ph, st.ravel()]))
+        return ((pos - problem.target) * mask).reshape(nb, -1), end
+
+    def merit(r: np.ndarray, end: np.ndarray, st: np.ndarray) -> float:
+        d = sum(
+            float(np.sum(((end[a] - st[b]) * tscale) ** 2))
+            for ch in chains for a, b in zip(ch[:-1], ch[1:], strict=True)
+        )
+        return float(np.sum(r * r)) + r.shape[1] * d
+
+    r, end = run(phys, states)
+    nfev, status = 1, 0
+    jac = np.zeros((0, 0))
+    for _ in range(MAX_JOINED_ITER):
+        rt = np.empty(r.shape + (npx,))
+        et = np.empty((nb, ns, npx))
+        for i in range(npx):
+            e = np.zeros(npx)
+            e[i] = hp[i]
+            (rp, ep), (rm, em) = run(phys + e, states), run(phys - e, states)
+            rt[..., i], et[..., i] = (rp - rm) / (2 * hp[i]), (ep - em) / (2 * hp[i])
+        rx = np.empty(r.shape + (ns,))
+        ex = np.empty((nb, ns, ns))
+        for i in range(ns):
+            e = np.zeros(ns)
+            e[i] = hx[i]
+            (rp, ep), (rm, em) = run(phys, states + e), run(phys, states - e)
+            rx[..., i], ex[..., i] = (rp - rm) / (2 * hx[i]), (ep - em) / (2 * hx[i])
+        nfev += 2 * (npx + ns)
+        # every window's state change as a + F dx0 + G dphys of its chain's first state
+        cond: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+        rows, rhs = [], []
+        for ci, ch in enumerate(chains):
+            a, f, gm = np.zeros(ns), np.eye(ns), np.zeros((ns, npx))
+            for n, k in enumerate(ch):
+                cond[k] = (a, f, gm, ci)
+                jk = np.zeros((r.shape[1], nc * ns + npx))
+                jk[:, ci * ns : (ci + 1) * ns] = rx[k] @ f
+                jk[:, nc * ns :] = rt[k] + rx[k] @ gm
+                rows.append(jk)
+                rhs.append(-(r[k] + rx[k] @ a))
+                if n + 1 < len(ch):
+                    d = end[k] - states[ch[n + 1]]
+                    a, f, gm = d + ex[k] @ a, ex[k] @ f, et[k] + ex[k] @ gm
+        jac = np.concatenate(rows)
+        try:
+            sol = np.linalg.lstsq(jac, np.concatenate(rhs), rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(sol)):
+            return None
+        dphys = sol[nc * ns :]
+        dstates = np.stack([
+            cond[k][0] + cond[k][1] @ sol[cond[k][3] * ns : (cond[k][3] + 1) * ns]
+            + cond[k][2] @ dphys
+            for k in range(nb)
+        ])
+        m0 = merit(r, end, states)
+        step = 1.0
+        for _ in range(12):
+            ph1 = np.clip(phys + step * dphys, lo, hi)
+            st1 = states + step * dstates
+            r1, end1 = run(ph1, st1)
+            nfev += 1
+            if np.all(np.isfinite(r1)) and merit(r1, end1, st1) < m0:
+                break
+            step *= 0.5
+        else:
+            status = 2  # no step lowered the merit: at the solution to rounding
+            break
+        moved = float(np.max(np.abs(ph1 - phys)))
+        phys, states, r, end = ph1, st1, r1, end1
+        if moved < 1e-9:
+            status = 1
+            break
+    n = int(problem.mask.sum()) * dim
+    dof = max(1, n - jac.shape[1])
+    s2 = float(np.sum(r * r)) / dof
+    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    std = np.sqrt(np.clip(np.diag(cov)[nc * ns :], 0.0, None))
+    x = np.concatenate([phys, states.ravel()])
+    return _JoinedFit(x, r.ravel(), 0.5 * float(np.sum(r * r)), nfev, status), std
+
+
 def _fit_windows(
     run: RecordedRun, scenario: Scenario, per_object: bool, windows: tuple[int, ...],
     trace: Any = None,
 ) -> tuple[_Problem, Any, np.ndarray]:
     """Fit over shooting windows of ``windows[0]`` samples, then again over each longer
     length of ``windows`` in turn, every fit started from the one before (its constants, and
-    its states at the new windows' starts)."""
+    its states at the new windows' starts), and last with the longest windows joined
+    (:func:`_fit_joined`)."""
     problem = _Problem(run, scenario, per_object, windows[0])
     res, std = _fit(problem)
     if trace is not None:
@@ -396,6 +553,11 @@ def _fit_windows(
         init = _window_states(problem, res.x, w)
         problem = _Problem(run, scenario, per_object, w, init=init)
         res, std = _fit(problem, res.x[: problem.n_phys])
+        if trace is not None:
+            trace(problem, res, std)
+    joined = _fit_joined(problem, res.x)
+    if joined is not None:
+        res, std = joined
         if trace is not None:
             trace(problem, res, std)
     return problem, res, std
@@ -437,7 +599,8 @@ def calibrate(
         over windows twice as long in turn (:func:`window_lengths`), each started from the
         one before.
     progress
-        Called as ``progress(window, calibration_so_far)`` after each window length.
+        Called as ``progress(window, calibration_so_far)`` after each window length, and
+        once more after the fit with the longest windows joined (``calibration.joined``).
     """
     if per_object not in ("auto", "yes", "no"):
         raise InputError("--per-object", None, f"must be auto, yes or no, not {per_object!r}")
@@ -485,4 +648,5 @@ def _result(problem: _Problem, scenario: Scenario, res: Any, std: np.ndarray) ->
         cost=float(res.cost),
         nfev=int(res.nfev),
         status=int(res.status),
+        joined=bool(getattr(res, "joined", False)),
     )
