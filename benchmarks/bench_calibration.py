@@ -8,8 +8,9 @@ nominal scenario, tracked on the same plant with the same seeds.
 3. plan the calibrated scenario; track both plans on the same plant (for the calibrated plan
    the mismatch is the plant's constants over the calibrated ones) with the same seeds;
 4. calibrate each of ``--repeats`` runs of the nominal plan (seeds 0..K-1) on its own: the
-   error against the truth at each window length (20, 40, 80 samples), its spread over the
-   seeds beside the stated standard deviation::
+   error against the truth at each window length (20, 40, 80 samples, then the 80-sample
+   windows joined: the result), its spread over the seeds beside the stated standard
+   deviation::
 
     python benchmarks/bench_calibration.py [--scenario examples/rearrange8.toml] [--runs 8]
         [--repeats 4] [--out out/calibration]
@@ -99,10 +100,12 @@ def main() -> int:
         path = out / f"repeat{seed}.json"
         cli("track", str(nominal), "-o", str(path), "--mismatch", spec_nom, "--seed", str(seed))
         run = recorded_run(json.loads(path.read_text()), str(path))
-        stages: dict[int, Any] = {}
+        stages: dict[Any, Any] = {}
         fit = calibrate(run, sc0, per_object="no",
-                        progress=lambda w, f: stages.setdefault(w, f))
-        for w, f in sorted(stages.items()):
+                        progress=lambda w, f: stages.setdefault(f"{w} joined" if f.joined
+                                                                else w, f))
+        for w, f in sorted(stages.items(), key=lambda kv: (int(str(kv[0]).split()[0]),
+                                                           str(kv[0]))):
             ec = f.c[0] / c_true - 1
             eb = f.b[0] / b_true - 1
             print(f"seed {seed}, windows of {w}: c {ec:+.2%} of the truth "
@@ -111,7 +114,7 @@ def main() -> int:
                   f"rms {1e3 * f.rms:.3f} mm", flush=True)
             rows.append((seed, w, ec, eb))
         del fit
-    for w in sorted({r[1] for r in rows}):
+    for w in sorted({r[1] for r in rows}, key=lambda w: (int(str(w).split()[0]), str(w))):
         ec = np.array([r[2] for r in rows if r[1] == w])
         eb = np.array([r[3] for r in rows if r[1] == w])
         print(f"windows of {w}, {len(ec)} seeds: c {ec.mean():+.2%} of the truth (spread "

@@ -71,7 +71,8 @@ def test_calibrate_reports_each_window_length_and_keeps_what_the_run_allows() ->
     fit = calibrate(data, sc, per_object="no", window=20, longest=320,
                     progress=lambda w, f: seen.append(w))
     span = len(data.measured) - 1 - data.delay  # 1.5 s: 149 samples
-    assert fit.windows == tuple(seen) == (20, 40, 80)  # 160 and 320 do not fit the run
+    assert fit.windows == (20, 40, 80)  # 160 and 320 do not fit the run
+    assert seen == [20, 40, 80, 80]  # the last: the 80-sample windows joined
     assert all(w <= span for w in seen)
     np.testing.assert_allclose(fit.c / fit.nominal_c, 1.05, rtol=2e-3)
     np.testing.assert_allclose(fit.b / fit.nominal_b, 1.02, rtol=2e-3)

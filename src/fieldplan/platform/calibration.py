@@ -5,41 +5,48 @@ Model of object ``j`` (paper eqs. 15, 19-20, plus damping)::
     m_e,j p'' = sum_a v_a G_a(p; c_j, b_j) - d p'
 
 fitted to the recorded commands ``v`` and camera positions by **multiple shooting**: the run
-is cut into windows of ``window`` samples; each window of each object starts from its own
-free initial position and velocity, is integrated with RK4 under the recorded commands
-(held over a sample), and its positions are compared with the camera's, ``delay`` samples
-later. The unknowns are ``c_j = c0 (1 + gamma_j)``, ``b_j = b0 (1 + beta_j)`` (one pair per
-object, or one for all), ``d >= 0`` and the window states; ``scipy.optimize.least_squares``
-(trust region, finite-difference Jacobian with its sparsity given) solves it. Samples with no
-valid position (lost, occluded, after a stop) are left out.
+is cut into windows of ``window`` samples; each window of each object starts from an initial
+position and velocity, is integrated with RK4 under the recorded commands (held over a
+sample), and its positions are compared with the camera's, ``delay`` samples later. The
+unknowns are ``c_j = c0 (1 + gamma_j)``, ``b_j = b0 (1 + beta_j)`` (one pair per object, or
+one for all), ``d >= 0`` and the window states. First every window's state is free
+(``scipy.optimize.least_squares``: trust region, finite-difference Jacobian with its sparsity
+given), over windows of ``window`` samples (20), then again over windows twice as long in
+turn up to ``longest`` (80), each fit started from the one before (its constants, and its
+states at the new windows' starts: :func:`window_lengths`, :func:`_window_states`). Last the
+longest windows are **joined**: each window starts where the one before it ends (the
+continuity conditions of multiple shooting), so that each object's run is one simulated
+trajectory with one free initial state (:func:`_fit_joined`, a condensed Gauss-Newton;
+windows that do not follow each other, around samples with no valid position, start a new
+trajectory). Samples with no valid position (lost, occluded, after a stop) are left out.
 
-**Window length.** The fit is made over windows of ``window`` samples (20), then again over
-windows twice as long in turn up to ``longest`` (80), each fit started from the one before:
-its constants, and its states at the new windows' starts (:func:`window_lengths`,
-:func:`_window_states`). Why, measured on the eight-ball run of
-``benchmarks/bench_calibration.py`` (c +5 %, b +2 %, damping 0.01 N s/m, rolling 0.002,
-0.2 mm camera noise, one sample of delay): over 20-sample windows alone c came out 2-6 %
-above the truth (b within 0.3 %), with or without the rolling resistance, with 200 or 1500
-evaluations, and also with the noise added to a noise-free closed-loop run afterwards (so
-not through the feedback); without noise and rolling resistance it was exact. A 20-sample
-window fixes its own initial position and velocity from 21 noisy positions, and the force
-over 0.2 s moves a ball only millimetres: c is poorly separated from the window states
-(stated deviation 1.3 %) and the noisy fit settles above it. Over 80-sample windows, seeds
-0-3, c came out +0.3 to +2.3 % of the truth (mean +1.1 %, spread 0.9 %) and b within 0.2 %
-(stated deviations 0.3 % and 0.05 %). Windows of 120 or 160 samples did not fit from the
-80-sample fit (a simulation over 1.2 s from one state drifts off: residuals of 3-8 mm),
-hence the continuation and the default of 80. The viscous damping also takes up the
-unmodelled rolling resistance (0.0107 fitted for 0.0100 with rolling, 0.0101 without),
-which its stated deviation does not show.
+**Why the windows are joined.** With every window's state free, closed-loop runs gave c too
+high: on the eight-ball run of ``benchmarks/bench_calibration.py`` (c +5 %, b +2 %, damping
+0.01 N s/m, rolling 0.002, 0.2 mm camera noise, one sample of delay), seeds 0-3, +0.45,
++1.22, +2.37, +0.45 % of the truth over 80-sample windows. Measured on those runs: the same
+recorded commands and true trajectories with fresh camera noise (independent of what the
+controller saw) gave +0.06, -0.19, +0.36, +0.21 %; on runs without rolling resistance the
+fit with the window states held at the plant's true states gave c within 0.04 % (seeds
+0-3) where the free states gave +0.8 to +2.7 %. So the bias needs both the noise that went
+through the controller into the commands and window states fitted to that same noise: a
+window's fitted state absorbs part of the noise, and the later commands of the window
+answered that noise. The camera's delay is not it by itself: with no delay and the
+controller's one-sample delay compensation on, seeds 0-3 gave +0.15 to +2.89 %; with
+neither, seed 2 gave +0.20 %. The compensation's predictor makes the controller answer the
+noise harder (seed 2: the noise changes the commanded forces by 4.2 mN rms, alternating in
+sign from one sample to the next, lag-1 correlation -0.69; without it 2.9 mN, +0.29; the
+plan's own forces are 1.2 mN rms). With the windows joined, each window's start is fixed by
+the samples before it and the constants, and seed 2 comes out at +0.31 % (b -0.07 %).
+Joined from the start (or windows of 120 or 160 samples with free states) the fit does not
+converge (a simulation over 1.2 s from one state drifts off: residuals of 3-8 mm), hence
+the free windows first. The viscous damping also takes up the unmodelled rolling resistance
+(0.0107 fitted for 0.0100 with rolling, 0.0100 without), which its stated deviation does
+not show.
 
 The uncertainty is the usual linearization: ``cov = s^2 (J^T J)^-1`` with
-``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution of the longest windows. It
-leaves out what the model does not have (rolling resistance, stiction at rest) and the
-camera noise fed back through the controller into the commands, which the fit takes as
-known: on closed-loop runs the spread of c over seeds is three times its stated deviation
-and c stays about 1 % high, while on the same runs taken without noise and given the noise
-afterwards the 80-sample fit is unbiased and its deviation right (measured; see the
-README). With
+``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution (of the joined fit: the
+constants and each trajectory's first state). It leaves out what the model does not have
+(rolling resistance, stiction at rest). With
 ``per_object = "auto"`` one pair per object is kept only when every object's relative
 standard deviation of ``c`` and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 """
