@@ -17,10 +17,12 @@ from fieldplan.tracking.problems import demo_scenario, synthetic_plan
 
 def _closed_loop_run(seed: int) -> tuple[Any, Any]:
     """Four balls, a 2 s plan and 0.5 s settling; plant c +5 %, b +2 %, damping 0.01 N s/m,
-    0.2 mm camera noise, one sample of delay, the controller compensating it."""
+    rolling resistance 0.002, 0.2 mm camera noise, one sample of delay, the controller
+    compensating it."""
     plan = synthetic_plan(demo_scenario("four", horizon=2.0))
     plant = PlantSettings(
-        mismatch=Mismatch(c=0.05, b=0.02, c_spread=0.0, damping=0.01), noise=2e-4, delay=1
+        mismatch=Mismatch(c=0.05, b=0.02, c_spread=0.0, damping=0.01, rolling=0.002), noise=2e-4,
+        delay=1,
     )
     s = TrackSettings(plant=plant, controller=ControllerSettings(delay_compensation=1),
                       settle=0.5)
@@ -29,9 +31,10 @@ def _closed_loop_run(seed: int) -> tuple[Any, Any]:
 
 
 def test_closed_loop_run_with_delay_recovers_c_and_b() -> None:
-    """Seed 2 (the worst of seeds 0-3 for the windows apart: c +3.7 %): the fit with the
-    windows joined gives c and b within 1 % and 0.5 % of the truth, and within three of its
-    stated standard deviations."""
+    """Seed 2 (the worst of seeds 0-3 for the windows apart: c +3.7 % before the rolling
+    resistance was fitted, +2.6 % with it): the fit with the windows joined gives c and b
+    within 1 % and 0.5 % of the truth (c within three of its stated standard deviations),
+    the damping within 0.001 N s/m and the rolling resistance within 0.0005."""
     data, sc = _closed_loop_run(seed=2)
     fit = calibrate(data, sc, per_object="no")
     assert fit.joined and "windows joined" in fit.report()
@@ -40,6 +43,7 @@ def test_closed_loop_run_with_delay_recovers_c_and_b() -> None:
     assert abs(fit.b[0] / b_true - 1) < 0.005
     assert abs(fit.c[0] - c_true) < 3 * fit.c_std[0]
     assert abs(fit.damping - 0.01) < 0.001
+    assert abs(fit.rolling - 0.002) < 5e-4
 
 
 def test_chains_join_an_objects_windows_that_follow_each_other() -> None:

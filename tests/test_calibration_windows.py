@@ -49,14 +49,15 @@ def test_states_carried_to_longer_windows_are_the_true_states() -> None:
     windows (a window's start, or a sample simulated from one) are the plant's."""
     data, sc, run = _recorded(0.0)
     problem = _Problem(data, sc, False, 20)
-    theta = np.concatenate([[0.05, 0.02, 0.01], problem.x0])
+    theta = np.concatenate([[0.05, 0.02, 0.01, 0.0], problem.x0])  # c, b, damping, rolling
+    n = problem.n_phys
     from scipy.optimize import least_squares
 
     # the window states alone, at the true constants (the physics held fixed)
     def res(x: np.ndarray) -> np.ndarray:
-        return problem.residuals(np.concatenate([theta[:3], x]))
+        return problem.residuals(np.concatenate([theta[:n], x]))
 
-    theta[3:] = least_squares(res, problem.x0, jac_sparsity=problem.sparsity()[:, 3:]).x
+    theta[n:] = least_squares(res, problem.x0, jac_sparsity=problem.sparsity()[:, n:]).x
     states = _window_states(problem, theta, 40)
     assert {s for _, s in states} >= {0, 40, 80, 120}
     for (j, s), x in states.items():

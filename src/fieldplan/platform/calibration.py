@@ -69,6 +69,12 @@ IDENTIFIABLE = 0.01
 MAX_NFEV = 200
 #: Most Gauss-Newton steps of the fit with the windows joined.
 MAX_JOINED_ITER = 30
+#: Gravity for the rolling resistance ``C_rr m g``, m/s^2 (the simulated plant's default).
+GRAVITY = 9.81
+#: Speed under which the fitted rolling resistance fades out, m/s: the force is
+#: ``C_rr m g v / sqrt(|v|^2 + ROLLING_SPEED^2)`` (a smooth stand-in for the plant's stop at
+#: zero speed; speeds in a run are tens of mm/s, the noise's jitter a few).
+ROLLING_SPEED = 1e-3
 
 
 @dataclass(frozen=True)
@@ -120,6 +126,9 @@ class Calibration:
         ``(M,)`` their standard deviations.
     damping, damping_std
         Viscous damping, N s/m, and its standard deviation.
+    rolling, rolling_std
+        Rolling resistance coefficient ``C_rr`` (force ``C_rr m g`` against the motion) and
+        its standard deviation.
     per_object
         Whether one pair per object was fitted.
     rms
@@ -151,6 +160,8 @@ class Calibration:
     status: int
     windows: tuple[int, ...] = ()
     joined: bool = False
+    rolling: float = 0.0
+    rolling_std: float = 0.0
 
     def report(self) -> str:
         """A table of the fit."""
@@ -166,7 +177,8 @@ class Calibration:
                 f"{100 * self.b_std[j] / self.b[j]:6.2f}%"
             )
         lines.append(
-            f"damping {self.damping:.5f} +- {self.damping_std:.5f} N s/m; "
+            f"damping {self.damping:.5f} +- {self.damping_std:.5f} N s/m; rolling resistance "
+            f"{self.rolling:.5f} +- {self.rolling_std:.5f}; "
             f"{'one c, b per object' if self.per_object else 'one c, b for all objects'}; "
             f"residual RMS {1e3 * self.rms:.3f} mm, p99 {1e3 * self.residuals_p99:.3f} mm over "
             f"{self.samples} positions; {self.nfev} evaluations"
@@ -182,6 +194,8 @@ class Calibration:
             f"calibrated by fieldplan calibrate from {source}\n"
             f"viscous damping {self.damping:.6f} +- {self.damping_std:.6f} N s/m (not part of "
             "the scenario: the tracker's observer handles it)\n"
+            f"rolling resistance C_rr {self.rolling:.6f} +- {self.rolling_std:.6f} (not part "
+            "of the scenario either)\n"
             f"position residual RMS {1e3 * self.rms:.4f} mm over {self.samples} positions"
         )
 
@@ -213,6 +227,7 @@ class _Problem:
     c0: np.ndarray  # (M,) nominal c
     b0: np.ndarray  # (M,) nominal b
     me: np.ndarray  # (M,) effective masses
+    mass: np.ndarray  # (M,) masses
     ts: float
     per_object: bool
     starts: np.ndarray  # (B,) first sample of each window
@@ -243,6 +258,7 @@ class _Problem:
         self.c0 = np.broadcast_to(np.asarray(field.c, float), (scenario.n_objects,)).copy()
         self.b0 = np.broadcast_to(np.asarray(field.b, float), (scenario.n_objects,)).copy()
         self.me = model.effective_masses()
+        self.mass = np.array([o.mass for o in scenario.objects], dtype=float)
         self.ts = run.sample_time
         self.per_object = per_object
         meas, cmds, d = run.measured, run.commands, run.delay
@@ -267,7 +283,7 @@ class _Problem:
         self.target = np.where(self.mask[..., None], self.target, 0.0)
         self.v = cmds[self.starts[:, None] + np.arange(window)[None, :]]  # (B, W, A)
         self.n_groups = m if per_object else 1
-        self.n_phys = 2 * self.n_groups + 1
+        self.n_phys = 2 * self.n_groups + 2  # gamma, beta per group; damping; rolling
         dim = meas.shape[2]
         self.dim = dim
         # initial window states: the first position, velocity from a difference
@@ -280,14 +296,18 @@ class _Problem:
                     x0[k] = init[key]
         self.x0 = x0.ravel()
 
-    def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    def unpack(
+        self, theta: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+        """``c (B,)``, ``b (B,)``, damping, rolling coefficient, window states ``(B, 2D)``."""
         g = self.n_groups
         gamma, beta, damp = theta[:g], theta[g : 2 * g], float(theta[2 * g])
+        rolling = float(theta[2 * g + 1])
         states = theta[self.n_phys :].reshape(len(self.starts), 2 * self.dim)
         grp = self.objs if self.per_object else np.zeros_like(self.objs)
         c = self.c0[self.objs] * (1.0 + gamma[grp])
         b = self.b0[self.objs] * (1.0 + beta[grp])
-        return c, b, damp, states
+        return c, b, damp, rolling, states
 
     def simulate(self, theta: np.ndarray) -> np.ndarray:
         """``(B, W+1, D)`` positions of every window."""
@@ -295,8 +315,10 @@ class _Problem:
 
     def integrate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(B, W+1, D)`` positions of every window and ``(B, 2D)`` its state at the end."""
-        c, b, damp, states = self.unpack(theta)
+        c, b, damp, rolling, states = self.unpack(theta)
         me = self.me[self.objs][:, None]
+        roll = rolling * GRAVITY * self.mass[self.objs][:, None]  # (B, 1) rolling force, N
+        v02 = ROLLING_SPEED**2
         dim, ts = self.dim, self.ts
         p, vel = states[:, :dim].copy(), states[:, dim:].copy()
         out = np.empty((len(p), self.window + 1, dim))
@@ -311,7 +333,10 @@ class _Problem:
             d = coils[:, None, :] - q.T[:, :, None]  # (D, B, A)
             r2 = np.einsum("dba,dba->ba", d, d) + b2
             f = np.einsum("dba,ba->bd", d, cw[:, i] / (r2 * r2 * r2))
-            return (f - damp * u) / me
+            f = f - damp * u
+            if rolling:
+                f = f - roll * u / np.sqrt(np.einsum("bd,bd->b", u, u) + v02)[:, None]
+            return f / me
 
         for i in range(self.window):
             k1p, k1v = vel, acc(p, vel, i)
@@ -339,7 +364,7 @@ class _Problem:
             grp = int(self.objs[k]) if self.per_object else 0
             s[r0:r1, grp] = 1
             s[r0:r1, g + grp] = 1
-            s[r0:r1, 2 * g] = 1
+            s[r0:r1, 2 * g : 2 * g + 2] = 1
             s[r0:r1, self.n_phys + k * 2 * dim : self.n_phys + (k + 1) * 2 * dim] = 1
         return s
 
@@ -349,8 +374,7 @@ def _window_states(
 ) -> dict[tuple[int, int], np.ndarray]:
     """The fitted state of each object at every ``every`` samples: the start of a window, or a
     sample within one (simulated from its start), keyed ``(object, sample)``."""
-    c, b, damp, states = problem.unpack(theta)
-    del c, b, damp
+    states = problem.unpack(theta)[-1]
     dim = problem.dim
     out: dict[tuple[int, int], np.ndarray] = {}
     sim = problem.simulate(theta)
@@ -375,8 +399,10 @@ def _fit(problem: _Problem, phys0: np.ndarray | None = None) -> tuple[Any, np.nd
     g = problem.n_groups
     lo[: 2 * g], hi[: 2 * g] = -0.5, 1.0
     lo[2 * g], hi[2 * g] = 0.0, 1.0
+    lo[2 * g + 1], hi[2 * g + 1] = 0.0, 0.1
     scale = np.ones(theta0.size)
     scale[2 * g] = 0.01
+    scale[2 * g + 1] = 0.001
     res = least_squares(
         problem.residuals,
         theta0,
@@ -450,6 +476,7 @@ def _fit_joined(
     hi = np.full(npx, np.inf)
     lo[: 2 * g], hi[: 2 * g] = -0.5, 1.0
     lo[2 * g], hi[2 * g] = 0.0, 1.0
+    lo[2 * g + 1], hi[2 * g + 1] = 0.0, 0.1
     chains = _chains(problem)
     nc = len(chains)
     mask = problem.mask[..., None]
@@ -646,6 +673,8 @@ def _result(problem: _Problem, scenario: Scenario, res: Any, std: np.ndarray) ->
         b_std=problem.b0 * std[g : 2 * g][grp],
         damping=float(res.x[2 * g]),
         damping_std=float(std[2 * g]),
+        rolling=float(res.x[2 * g + 1]),
+        rolling_std=float(std[2 * g + 1]),
         per_object=problem.per_object,
         rms=float(math.sqrt(np.mean(pos_err**2))) if pos_err.size else math.nan,
         residuals_p99=float(np.percentile(pos_err, 99)) if pos_err.size else math.nan,
