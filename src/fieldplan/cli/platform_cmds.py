@@ -99,11 +99,13 @@ def register(subparsers: Any) -> None:
 
     c = subparsers.add_parser(
         "calibrate",
-        help="fit the field's c, b and a viscous damping to a recorded run",
+        help="fit the field's c, b, a viscous damping and a rolling resistance to a recorded "
+        "run",
         description="Nonlinear least squares (SciPy) of the field constants c and b (per "
-        "object where the data allow) and a viscous damping to the commands and positions "
-        "of a run file (fieldplan execute or fieldplan track); writes the scenario with the "
-        "fitted constants.",
+        "object where the data allow), a viscous damping and a rolling resistance to the "
+        "commands and positions of a run file (fieldplan execute or fieldplan track), by "
+        "multiple shooting: windows fitted apart, then joined into one trajectory per "
+        "object; writes the scenario with the fitted constants.",
     )
     c.add_argument("run", metavar="RUN.json")
     c.add_argument("scenario", metavar="SCENARIO", help="the nominal scenario (TOML)")

@@ -1,15 +1,18 @@
-"""The field's constants and a viscous damping from a recorded run (nonlinear least squares).
+"""The field's constants, a viscous damping and a rolling resistance from a recorded run
+(nonlinear least squares).
 
-Model of object ``j`` (paper eqs. 15, 19-20, plus damping)::
+Model of object ``j`` (paper eqs. 15, 19-20, plus damping and rolling resistance)::
 
-    m_e,j p'' = sum_a v_a G_a(p; c_j, b_j) - d p'
+    m_e,j p'' = sum_a v_a G_a(p; c_j, b_j) - d p' - C_rr m_j g p' / |p'|
+
+(the last term smoothed under :data:`ROLLING_SPEED`)
 
 fitted to the recorded commands ``v`` and camera positions by **multiple shooting**: the run
 is cut into windows of ``window`` samples; each window of each object starts from an initial
 position and velocity, is integrated with RK4 under the recorded commands (held over a
 sample), and its positions are compared with the camera's, ``delay`` samples later. The
 unknowns are ``c_j = c0 (1 + gamma_j)``, ``b_j = b0 (1 + beta_j)`` (one pair per object, or
-one for all), ``d >= 0`` and the window states. First every window's state is free
+one for all), ``d >= 0``, ``C_rr >= 0`` and the window states. First every window's state is free
 (``scipy.optimize.least_squares``: trust region, finite-difference Jacobian with its sparsity
 given), over windows of ``window`` samples (20), then again over windows twice as long in
 turn up to ``longest`` (80), each fit started from the one before (its constants, and its
@@ -37,16 +40,19 @@ noise harder (seed 2: the noise changes the commanded forces by 4.2 mN rms, alte
 sign from one sample to the next, lag-1 correlation -0.69; without it 2.9 mN, +0.29; the
 plan's own forces are 1.2 mN rms). With the windows joined, each window's start is fixed by
 the samples before it and the constants, and seed 2 comes out at +0.31 % (b -0.07 %).
-Joined from the start (or windows of 120 or 160 samples with free states) the fit does not
-converge (a simulation over 1.2 s from one state drifts off: residuals of 3-8 mm), hence
-the free windows first. The viscous damping also takes up the unmodelled rolling resistance
-(0.0107 fitted for 0.0100 with rolling, 0.0100 without), which its stated deviation does
-not show.
+Windows of 120 or 160 samples with free states do not fit from the 80-sample fit (a
+simulation over 1.2 s from one state drifts off: residuals of 3-8 mm), hence the free
+80-sample windows before joining them. The rolling resistance is fitted because a joined
+trajectory carries what the model lacks over the whole run: without it the joined fit gave
+c -1.54 % (seed 1) and a spread of 0.9 % over eight seeds; with it seed 1 gives +0.10 % and
+C_rr 0.00210 for the plant's 0.002 (the viscous damping had taken up part of it: 0.0107
+fitted for 0.0100). Seeds 0-7 with both: c +0.04 % of the truth on average (spread 0.18 %,
+worst +0.36 %), b within 0.04 %.
 
 The uncertainty is the usual linearization: ``cov = s^2 (J^T J)^-1`` with
 ``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution (of the joined fit: the
 constants and each trajectory's first state). It leaves out what the model does not have
-(rolling resistance, stiction at rest). With
+(stiction at rest, the smoothing of the rolling resistance). With
 ``per_object = "auto"`` one pair per object is kept only when every object's relative
 standard deviation of ``c`` and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 """
