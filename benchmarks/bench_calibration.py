@@ -111,6 +111,7 @@ def main() -> int:
             print(f"seed {seed}, windows of {w}: c {ec:+.2%} of the truth "
                   f"(+- {f.c_std[0] / c_true:.2%}), b {eb:+.2%} "
                   f"(+- {f.b_std[0] / b_true:.2%}), damping {f.damping:.4f} N s/m, "
+                  f"rolling {f.rolling:.5f} +- {f.rolling_std:.5f}, "
                   f"rms {1e3 * f.rms:.3f} mm", flush=True)
             rows.append((seed, w, ec, eb))
         del fit
