@@ -49,14 +49,15 @@ def test_states_carried_to_longer_windows_are_the_true_states() -> None:
     windows (a window's start, or a sample simulated from one) are the plant's."""
     data, sc, run = _recorded(0.0)
     problem = _Problem(data, sc, False, 20)
-    theta = np.concatenate([[0.05, 0.02, 0.01], problem.x0])
+    theta = np.concatenate([[0.05, 0.02, 0.01, 0.0], problem.x0])  # c, b, damping, rolling
+    n = problem.n_phys
     from scipy.optimize import least_squares
 
     # the window states alone, at the true constants (the physics held fixed)
     def res(x: np.ndarray) -> np.ndarray:
-        return problem.residuals(np.concatenate([theta[:3], x]))
+        return problem.residuals(np.concatenate([theta[:n], x]))
 
-    theta[3:] = least_squares(res, problem.x0, jac_sparsity=problem.sparsity()[:, 3:]).x
+    theta[n:] = least_squares(res, problem.x0, jac_sparsity=problem.sparsity()[:, n:]).x
     states = _window_states(problem, theta, 40)
     assert {s for _, s in states} >= {0, 40, 80, 120}
     for (j, s), x in states.items():
@@ -71,7 +72,8 @@ def test_calibrate_reports_each_window_length_and_keeps_what_the_run_allows() ->
     fit = calibrate(data, sc, per_object="no", window=20, longest=320,
                     progress=lambda w, f: seen.append(w))
     span = len(data.measured) - 1 - data.delay  # 1.5 s: 149 samples
-    assert fit.windows == tuple(seen) == (20, 40, 80)  # 160 and 320 do not fit the run
+    assert fit.windows == (20, 40, 80)  # 160 and 320 do not fit the run
+    assert seen == [20, 40, 80, 80]  # the last: the 80-sample windows joined
     assert all(w <= span for w in seen)
     np.testing.assert_allclose(fit.c / fit.nominal_c, 1.05, rtol=2e-3)
     np.testing.assert_allclose(fit.b / fit.nominal_b, 1.02, rtol=2e-3)

@@ -99,11 +99,13 @@ def register(subparsers: Any) -> None:
 
     c = subparsers.add_parser(
         "calibrate",
-        help="fit the field's c, b and a viscous damping to a recorded run",
+        help="fit the field's c, b, a viscous damping and a rolling resistance to a recorded "
+        "run",
         description="Nonlinear least squares (SciPy) of the field constants c and b (per "
-        "object where the data allow) and a viscous damping to the commands and positions "
-        "of a run file (fieldplan execute or fieldplan track); writes the scenario with the "
-        "fitted constants.",
+        "object where the data allow), a viscous damping and a rolling resistance to the "
+        "commands and positions of a run file (fieldplan execute or fieldplan track), by "
+        "multiple shooting: windows fitted apart, then joined into one trajectory per "
+        "object; writes the scenario with the fitted constants.",
     )
     c.add_argument("run", metavar="RUN.json")
     c.add_argument("scenario", metavar="SCENARIO", help="the nominal scenario (TOML)")
@@ -292,7 +294,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
     scenario = _scenario(args.scenario)
     data = recorded_run(read_json(args.run), args.run, delay=args.delay)
     def progress(window: int, fit: Any) -> None:
-        print(f"windows of {window} samples: c {fit.c[0]:.5e}, b {1e3 * fit.b[0]:.3f} mm, "
+        what = f"{window}-sample windows joined" if fit.joined else f"windows of {window} samples"
+        print(f"{what}: c {fit.c[0]:.5e}, b {1e3 * fit.b[0]:.3f} mm, "
               f"damping {fit.damping:.5f} N s/m, residual RMS {1e3 * fit.rms:.3f} mm",
               file=sys.stderr, flush=True)
 

@@ -1,45 +1,58 @@
-"""The field's constants and a viscous damping from a recorded run (nonlinear least squares).
+"""The field's constants, a viscous damping and a rolling resistance from a recorded run
+(nonlinear least squares).
 
-Model of object ``j`` (paper eqs. 15, 19-20, plus damping)::
+Model of object ``j`` (paper eqs. 15, 19-20, plus damping and rolling resistance)::
 
-    m_e,j p'' = sum_a v_a G_a(p; c_j, b_j) - d p'
+    m_e,j p'' = sum_a v_a G_a(p; c_j, b_j) - d p' - C_rr m_j g p' / |p'|
+
+(the last term smoothed under :data:`ROLLING_SPEED`)
 
 fitted to the recorded commands ``v`` and camera positions by **multiple shooting**: the run
-is cut into windows of ``window`` samples; each window of each object starts from its own
-free initial position and velocity, is integrated with RK4 under the recorded commands
-(held over a sample), and its positions are compared with the camera's, ``delay`` samples
-later. The unknowns are ``c_j = c0 (1 + gamma_j)``, ``b_j = b0 (1 + beta_j)`` (one pair per
-object, or one for all), ``d >= 0`` and the window states; ``scipy.optimize.least_squares``
-(trust region, finite-difference Jacobian with its sparsity given) solves it. Samples with no
-valid position (lost, occluded, after a stop) are left out.
+is cut into windows of ``window`` samples; each window of each object starts from an initial
+position and velocity, is integrated with RK4 under the recorded commands (held over a
+sample), and its positions are compared with the camera's, ``delay`` samples later. The
+unknowns are ``c_j = c0 (1 + gamma_j)``, ``b_j = b0 (1 + beta_j)`` (one pair per object, or
+one for all), ``d >= 0``, ``C_rr >= 0`` and the window states. First every window's state is free
+(``scipy.optimize.least_squares``: trust region, finite-difference Jacobian with its sparsity
+given), over windows of ``window`` samples (20), then again over windows twice as long in
+turn up to ``longest`` (80), each fit started from the one before (its constants, and its
+states at the new windows' starts: :func:`window_lengths`, :func:`_window_states`). Last the
+longest windows are **joined**: each window starts where the one before it ends (the
+continuity conditions of multiple shooting), so that each object's run is one simulated
+trajectory with one free initial state (:func:`_fit_joined`, a condensed Gauss-Newton;
+windows that do not follow each other, around samples with no valid position, start a new
+trajectory). Samples with no valid position (lost, occluded, after a stop) are left out.
 
-**Window length.** The fit is made over windows of ``window`` samples (20), then again over
-windows twice as long in turn up to ``longest`` (80), each fit started from the one before:
-its constants, and its states at the new windows' starts (:func:`window_lengths`,
-:func:`_window_states`). Why, measured on the eight-ball run of
-``benchmarks/bench_calibration.py`` (c +5 %, b +2 %, damping 0.01 N s/m, rolling 0.002,
-0.2 mm camera noise, one sample of delay): over 20-sample windows alone c came out 2-6 %
-above the truth (b within 0.3 %), with or without the rolling resistance, with 200 or 1500
-evaluations, and also with the noise added to a noise-free closed-loop run afterwards (so
-not through the feedback); without noise and rolling resistance it was exact. A 20-sample
-window fixes its own initial position and velocity from 21 noisy positions, and the force
-over 0.2 s moves a ball only millimetres: c is poorly separated from the window states
-(stated deviation 1.3 %) and the noisy fit settles above it. Over 80-sample windows, seeds
-0-3, c came out +0.3 to +2.3 % of the truth (mean +1.1 %, spread 0.9 %) and b within 0.2 %
-(stated deviations 0.3 % and 0.05 %). Windows of 120 or 160 samples did not fit from the
-80-sample fit (a simulation over 1.2 s from one state drifts off: residuals of 3-8 mm),
-hence the continuation and the default of 80. The viscous damping also takes up the
-unmodelled rolling resistance (0.0107 fitted for 0.0100 with rolling, 0.0101 without),
-which its stated deviation does not show.
+**Why the windows are joined.** With every window's state free, closed-loop runs gave c too
+high: on the eight-ball run of ``benchmarks/bench_calibration.py`` (c +5 %, b +2 %, damping
+0.01 N s/m, rolling 0.002, 0.2 mm camera noise, one sample of delay), seeds 0-3, +0.45,
++1.22, +2.37, +0.45 % of the truth over 80-sample windows. Measured on those runs: the same
+recorded commands and true trajectories with fresh camera noise (independent of what the
+controller saw) gave +0.06, -0.19, +0.36, +0.21 %; on runs without rolling resistance the
+fit with the window states held at the plant's true states gave c within 0.04 % (seeds
+0-3) where the free states gave +0.8 to +2.7 %. So the bias needs both the noise that went
+through the controller into the commands and window states fitted to that same noise: a
+window's fitted state absorbs part of the noise, and the later commands of the window
+answered that noise. The camera's delay is not it by itself: with no delay and the
+controller's one-sample delay compensation on, seeds 0-3 gave +0.15 to +2.89 %; with
+neither, seed 2 gave +0.20 %. The compensation's predictor makes the controller answer the
+noise harder (seed 2: the noise changes the commanded forces by 4.2 mN rms, alternating in
+sign from one sample to the next, lag-1 correlation -0.69; without it 2.9 mN, +0.29; the
+plan's own forces are 1.2 mN rms). With the windows joined, each window's start is fixed by
+the samples before it and the constants, and seed 2 comes out at +0.31 % (b -0.07 %).
+Windows of 120 or 160 samples with free states do not fit from the 80-sample fit (a
+simulation over 1.2 s from one state drifts off: residuals of 3-8 mm), hence the free
+80-sample windows before joining them. The rolling resistance is fitted because a joined
+trajectory carries what the model lacks over the whole run: without it the joined fit gave
+c -1.54 % (seed 1) and a spread of 0.9 % over eight seeds; with it seed 1 gives +0.10 % and
+C_rr 0.00210 for the plant's 0.002 (the viscous damping had taken up part of it: 0.0107
+fitted for 0.0100). Seeds 0-7 with both: c +0.04 % of the truth on average (spread 0.18 %,
+worst +0.36 %), b within 0.04 %.
 
 The uncertainty is the usual linearization: ``cov = s^2 (J^T J)^-1`` with
-``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution of the longest windows. It
-leaves out what the model does not have (rolling resistance, stiction at rest) and the
-camera noise fed back through the controller into the commands, which the fit takes as
-known: on closed-loop runs the spread of c over seeds is three times its stated deviation
-and c stays about 1 % high, while on the same runs taken without noise and given the noise
-afterwards the 80-sample fit is unbiased and its deviation right (measured; see the
-README). With
+``s^2 = |r|^2 / (n - p)``, from the Jacobian at the solution (of the joined fit: the
+constants and each trajectory's first state). It leaves out what the model does not have
+(stiction at rest, the smoothing of the rolling resistance). With
 ``per_object = "auto"`` one pair per object is kept only when every object's relative
 standard deviation of ``c`` and ``b`` is under :data:`IDENTIFIABLE` (else one pair for all).
 """
@@ -60,6 +73,14 @@ from ..scenario import Scenario
 IDENTIFIABLE = 0.01
 #: Most residual evaluations of one fit (one window length).
 MAX_NFEV = 200
+#: Most Gauss-Newton steps of the fit with the windows joined.
+MAX_JOINED_ITER = 30
+#: Gravity for the rolling resistance ``C_rr m g``, m/s^2 (the simulated plant's default).
+GRAVITY = 9.81
+#: Speed under which the fitted rolling resistance fades out, m/s: the force is
+#: ``C_rr m g v / sqrt(|v|^2 + ROLLING_SPEED^2)`` (a smooth stand-in for the plant's stop at
+#: zero speed; speeds in a run are tens of mm/s, the noise's jitter a few).
+ROLLING_SPEED = 1e-3
 
 
 @dataclass(frozen=True)
@@ -111,6 +132,9 @@ class Calibration:
         ``(M,)`` their standard deviations.
     damping, damping_std
         Viscous damping, N s/m, and its standard deviation.
+    rolling, rolling_std
+        Rolling resistance coefficient ``C_rr`` (force ``C_rr m g`` against the motion) and
+        its standard deviation.
     per_object
         Whether one pair per object was fitted.
     rms
@@ -141,6 +165,9 @@ class Calibration:
     nfev: int
     status: int
     windows: tuple[int, ...] = ()
+    joined: bool = False
+    rolling: float = 0.0
+    rolling_std: float = 0.0
 
     def report(self) -> str:
         """A table of the fit."""
@@ -156,12 +183,14 @@ class Calibration:
                 f"{100 * self.b_std[j] / self.b[j]:6.2f}%"
             )
         lines.append(
-            f"damping {self.damping:.5f} +- {self.damping_std:.5f} N s/m; "
+            f"damping {self.damping:.5f} +- {self.damping_std:.5f} N s/m; rolling resistance "
+            f"{self.rolling:.5f} +- {self.rolling_std:.5f}; "
             f"{'one c, b per object' if self.per_object else 'one c, b for all objects'}; "
             f"residual RMS {1e3 * self.rms:.3f} mm, p99 {1e3 * self.residuals_p99:.3f} mm over "
             f"{self.samples} positions; {self.nfev} evaluations"
             + (f"; shooting windows of {', '.join(map(str, self.windows))} samples in turn"
                if self.windows else "")
+            + ("; then the windows joined (one trajectory per object)" if self.joined else "")
         )
         return "\n".join(lines)
 
@@ -171,6 +200,8 @@ class Calibration:
             f"calibrated by fieldplan calibrate from {source}\n"
             f"viscous damping {self.damping:.6f} +- {self.damping_std:.6f} N s/m (not part of "
             "the scenario: the tracker's observer handles it)\n"
+            f"rolling resistance C_rr {self.rolling:.6f} +- {self.rolling_std:.6f} (not part "
+            "of the scenario either)\n"
             f"position residual RMS {1e3 * self.rms:.4f} mm over {self.samples} positions"
         )
 
@@ -202,6 +233,7 @@ class _Problem:
     c0: np.ndarray  # (M,) nominal c
     b0: np.ndarray  # (M,) nominal b
     me: np.ndarray  # (M,) effective masses
+    mass: np.ndarray  # (M,) masses
     ts: float
     per_object: bool
     starts: np.ndarray  # (B,) first sample of each window
@@ -232,6 +264,7 @@ class _Problem:
         self.c0 = np.broadcast_to(np.asarray(field.c, float), (scenario.n_objects,)).copy()
         self.b0 = np.broadcast_to(np.asarray(field.b, float), (scenario.n_objects,)).copy()
         self.me = model.effective_masses()
+        self.mass = np.array([o.mass for o in scenario.objects], dtype=float)
         self.ts = run.sample_time
         self.per_object = per_object
         meas, cmds, d = run.measured, run.commands, run.delay
@@ -256,7 +289,7 @@ class _Problem:
         self.target = np.where(self.mask[..., None], self.target, 0.0)
         self.v = cmds[self.starts[:, None] + np.arange(window)[None, :]]  # (B, W, A)
         self.n_groups = m if per_object else 1
-        self.n_phys = 2 * self.n_groups + 1
+        self.n_phys = 2 * self.n_groups + 2  # gamma, beta per group; damping; rolling
         dim = meas.shape[2]
         self.dim = dim
         # initial window states: the first position, velocity from a difference
@@ -269,19 +302,29 @@ class _Problem:
                     x0[k] = init[key]
         self.x0 = x0.ravel()
 
-    def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    def unpack(
+        self, theta: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray]:
+        """``c (B,)``, ``b (B,)``, damping, rolling coefficient, window states ``(B, 2D)``."""
         g = self.n_groups
         gamma, beta, damp = theta[:g], theta[g : 2 * g], float(theta[2 * g])
+        rolling = float(theta[2 * g + 1])
         states = theta[self.n_phys :].reshape(len(self.starts), 2 * self.dim)
         grp = self.objs if self.per_object else np.zeros_like(self.objs)
         c = self.c0[self.objs] * (1.0 + gamma[grp])
         b = self.b0[self.objs] * (1.0 + beta[grp])
-        return c, b, damp, states
+        return c, b, damp, rolling, states
 
     def simulate(self, theta: np.ndarray) -> np.ndarray:
         """``(B, W+1, D)`` positions of every window."""
-        c, b, damp, states = self.unpack(theta)
+        return self.integrate(theta)[0]
+
+    def integrate(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, W+1, D)`` positions of every window and ``(B, 2D)`` its state at the end."""
+        c, b, damp, rolling, states = self.unpack(theta)
         me = self.me[self.objs][:, None]
+        roll = rolling * GRAVITY * self.mass[self.objs][:, None]  # (B, 1) rolling force, N
+        v02 = ROLLING_SPEED**2
         dim, ts = self.dim, self.ts
         p, vel = states[:, :dim].copy(), states[:, dim:].copy()
         out = np.empty((len(p), self.window + 1, dim))
@@ -296,7 +339,10 @@ class _Problem:
             d = coils[:, None, :] - q.T[:, :, None]  # (D, B, A)
             r2 = np.einsum("dba,dba->ba", d, d) + b2
             f = np.einsum("dba,ba->bd", d, cw[:, i] / (r2 * r2 * r2))
-            return (f - damp * u) / me
+            f = f - damp * u
+            if rolling:
+                f = f - roll * u / np.sqrt(np.einsum("bd,bd->b", u, u) + v02)[:, None]
+            return f / me
 
         for i in range(self.window):
             k1p, k1v = vel, acc(p, vel, i)
@@ -306,7 +352,7 @@ class _Problem:
             p = p + ts / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
             vel = vel + ts / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
             out[:, i + 1] = p
-        return out
+        return out, np.concatenate([p, vel], axis=1)
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         r = (self.simulate(theta) - self.target) * self.mask[..., None]
@@ -324,7 +370,7 @@ class _Problem:
             grp = int(self.objs[k]) if self.per_object else 0
             s[r0:r1, grp] = 1
             s[r0:r1, g + grp] = 1
-            s[r0:r1, 2 * g] = 1
+            s[r0:r1, 2 * g : 2 * g + 2] = 1
             s[r0:r1, self.n_phys + k * 2 * dim : self.n_phys + (k + 1) * 2 * dim] = 1
         return s
 
@@ -334,8 +380,7 @@ def _window_states(
 ) -> dict[tuple[int, int], np.ndarray]:
     """The fitted state of each object at every ``every`` samples: the start of a window, or a
     sample within one (simulated from its start), keyed ``(object, sample)``."""
-    c, b, damp, states = problem.unpack(theta)
-    del c, b, damp
+    states = problem.unpack(theta)[-1]
     dim = problem.dim
     out: dict[tuple[int, int], np.ndarray] = {}
     sim = problem.simulate(theta)
@@ -360,8 +405,10 @@ def _fit(problem: _Problem, phys0: np.ndarray | None = None) -> tuple[Any, np.nd
     g = problem.n_groups
     lo[: 2 * g], hi[: 2 * g] = -0.5, 1.0
     lo[2 * g], hi[2 * g] = 0.0, 1.0
+    lo[2 * g + 1], hi[2 * g + 1] = 0.0, 0.1
     scale = np.ones(theta0.size)
     scale[2 * g] = 0.01
+    scale[2 * g + 1] = 0.001
     res = least_squares(
         problem.residuals,
         theta0,
@@ -381,13 +428,163 @@ def _fit(problem: _Problem, phys0: np.ndarray | None = None) -> tuple[Any, np.nd
     return res, np.sqrt(np.clip(np.diag(cov)[: problem.n_phys], 0.0, None))
 
 
+@dataclass
+class _JoinedFit:
+    """The result of :func:`_fit_joined`, with the fields of ``least_squares``' result that
+    :func:`_result` reads."""
+
+    x: np.ndarray
+    fun: np.ndarray
+    cost: float
+    nfev: int
+    status: int
+    joined: bool = True
+
+
+def _chains(problem: _Problem) -> list[list[int]]:
+    """The windows of ``problem`` in chains: one object's windows that follow each other
+    without a gap (the next starts where the last ends), in time order."""
+    order = np.lexsort((problem.starts, problem.objs))
+    chains: list[list[int]] = []
+    for k in order.tolist():
+        last = chains[-1][-1] if chains else None
+        if (
+            last is not None
+            and problem.objs[last] == problem.objs[k]
+            and problem.starts[last] + problem.window == problem.starts[k]
+        ):
+            chains[-1].append(k)
+        else:
+            chains.append([k])
+    return chains
+
+
+def _fit_joined(
+    problem: _Problem, theta: np.ndarray
+) -> tuple[_JoinedFit, np.ndarray] | None:
+    """Refit with the windows of each chain joined: a window starts at the state the one
+    before it ends in (multiple shooting with its continuity conditions), so each chain of
+    windows is one simulated trajectory with one free initial state.
+
+    Condensed Gauss-Newton from ``theta`` (a fit of the windows apart): each step linearizes
+    the residuals and the windows' end states in the constants and the window states, writes
+    every later window's state change through the continuity conditions as a function of the
+    chain's first state and the constants, and solves the linear least squares in those
+    alone (a chain's first state, the constants); the step is halved while it does not lower
+    the residuals plus the continuity defects. Jacobians by central differences. Returns
+    ``None`` when a step cannot be computed (a singular or non-finite system): the caller
+    keeps the fit of the windows apart.
+    """
+    npx, dim = problem.n_phys, problem.dim
+    nb, ns = len(problem.starts), 2 * dim
+    g = problem.n_groups
+    lo = np.full(npx, -np.inf)
+    hi = np.full(npx, np.inf)
+    lo[: 2 * g], hi[: 2 * g] = -0.5, 1.0
+    lo[2 * g], hi[2 * g] = 0.0, 1.0
+    lo[2 * g + 1], hi[2 * g + 1] = 0.0, 0.1
+    chains = _chains(problem)
+    nc = len(chains)
+    mask = problem.mask[..., None]
+    hp = np.full(npx, 1e-6)
+    hx = np.concatenate([np.full(dim, 1e-7), np.full(dim, 1e-6)])  # m, m/s
+    tscale = np.concatenate([np.ones(dim), np.full(dim, problem.ts)])  # velocity defects in m
+    phys = np.clip(theta[:npx].copy(), lo, hi)
+    states = theta[npx:].reshape(nb, ns).copy()
+
+    def run(ph: np.ndarray, st: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos, end = problem.integrate(np.concatenate([ph, st.ravel()]))
+        return ((pos - problem.target) * mask).reshape(nb, -1), end
+
+    def merit(r: np.ndarray, end: np.ndarray, st: np.ndarray) -> float:
+        d = sum(
+            float(np.sum(((end[a] - st[b]) * tscale) ** 2))
+            for ch in chains for a, b in zip(ch[:-1], ch[1:], strict=True)
+        )
+        return float(np.sum(r * r)) + r.shape[1] * d
+
+    r, end = run(phys, states)
+    nfev, status = 1, 0
+    jac = np.zeros((0, 0))
+    for _ in range(MAX_JOINED_ITER):
+        rt = np.empty(r.shape + (npx,))
+        et = np.empty((nb, ns, npx))
+        for i in range(npx):
+            e = np.zeros(npx)
+            e[i] = hp[i]
+            (rp, ep), (rm, em) = run(phys + e, states), run(phys - e, states)
+            rt[..., i], et[..., i] = (rp - rm) / (2 * hp[i]), (ep - em) / (2 * hp[i])
+        rx = np.empty(r.shape + (ns,))
+        ex = np.empty((nb, ns, ns))
+        for i in range(ns):
+            e = np.zeros(ns)
+            e[i] = hx[i]
+            (rp, ep), (rm, em) = run(phys, states + e), run(phys, states - e)
+            rx[..., i], ex[..., i] = (rp - rm) / (2 * hx[i]), (ep - em) / (2 * hx[i])
+        nfev += 2 * (npx + ns)
+        # every window's state change as a + F dx0 + G dphys of its chain's first state
+        cond: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+        rows, rhs = [], []
+        for ci, ch in enumerate(chains):
+            a, f, gm = np.zeros(ns), np.eye(ns), np.zeros((ns, npx))
+            for n, k in enumerate(ch):
+                cond[k] = (a, f, gm, ci)
+                jk = np.zeros((r.shape[1], nc * ns + npx))
+                jk[:, ci * ns : (ci + 1) * ns] = rx[k] @ f
+                jk[:, nc * ns :] = rt[k] + rx[k] @ gm
+                rows.append(jk)
+                rhs.append(-(r[k] + rx[k] @ a))
+                if n + 1 < len(ch):
+                    d = end[k] - states[ch[n + 1]]
+                    a, f, gm = d + ex[k] @ a, ex[k] @ f, et[k] + ex[k] @ gm
+        jac = np.concatenate(rows)
+        try:
+            sol = np.linalg.lstsq(jac, np.concatenate(rhs), rcond=None)[0]
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(sol)):
+            return None
+        dphys = sol[nc * ns :]
+        dstates = np.stack([
+            cond[k][0] + cond[k][1] @ sol[cond[k][3] * ns : (cond[k][3] + 1) * ns]
+            + cond[k][2] @ dphys
+            for k in range(nb)
+        ])
+        m0 = merit(r, end, states)
+        step = 1.0
+        for _ in range(12):
+            ph1 = np.clip(phys + step * dphys, lo, hi)
+            st1 = states + step * dstates
+            r1, end1 = run(ph1, st1)
+            nfev += 1
+            if np.all(np.isfinite(r1)) and merit(r1, end1, st1) < m0:
+                break
+            step *= 0.5
+        else:
+            status = 2  # no step lowered the merit: at the solution to rounding
+            break
+        moved = float(np.max(np.abs(ph1 - phys)))
+        phys, states, r, end = ph1, st1, r1, end1
+        if moved < 1e-9:
+            status = 1
+            break
+    n = int(problem.mask.sum()) * dim
+    dof = max(1, n - jac.shape[1])
+    s2 = float(np.sum(r * r)) / dof
+    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    std = np.sqrt(np.clip(np.diag(cov)[nc * ns :], 0.0, None))
+    x = np.concatenate([phys, states.ravel()])
+    return _JoinedFit(x, r.ravel(), 0.5 * float(np.sum(r * r)), nfev, status), std
+
+
 def _fit_windows(
     run: RecordedRun, scenario: Scenario, per_object: bool, windows: tuple[int, ...],
     trace: Any = None,
 ) -> tuple[_Problem, Any, np.ndarray]:
     """Fit over shooting windows of ``windows[0]`` samples, then again over each longer
     length of ``windows`` in turn, every fit started from the one before (its constants, and
-    its states at the new windows' starts)."""
+    its states at the new windows' starts), and last with the longest windows joined
+    (:func:`_fit_joined`)."""
     problem = _Problem(run, scenario, per_object, windows[0])
     res, std = _fit(problem)
     if trace is not None:
@@ -396,6 +593,11 @@ def _fit_windows(
         init = _window_states(problem, res.x, w)
         problem = _Problem(run, scenario, per_object, w, init=init)
         res, std = _fit(problem, res.x[: problem.n_phys])
+        if trace is not None:
+            trace(problem, res, std)
+    joined = _fit_joined(problem, res.x)
+    if joined is not None:
+        res, std = joined
         if trace is not None:
             trace(problem, res, std)
     return problem, res, std
@@ -437,7 +639,8 @@ def calibrate(
         over windows twice as long in turn (:func:`window_lengths`), each started from the
         one before.
     progress
-        Called as ``progress(window, calibration_so_far)`` after each window length.
+        Called as ``progress(window, calibration_so_far)`` after each window length, and
+        once more after the fit with the longest windows joined (``calibration.joined``).
     """
     if per_object not in ("auto", "yes", "no"):
         raise InputError("--per-object", None, f"must be auto, yes or no, not {per_object!r}")
@@ -476,6 +679,8 @@ def _result(problem: _Problem, scenario: Scenario, res: Any, std: np.ndarray) ->
         b_std=problem.b0 * std[g : 2 * g][grp],
         damping=float(res.x[2 * g]),
         damping_std=float(std[2 * g]),
+        rolling=float(res.x[2 * g + 1]),
+        rolling_std=float(std[2 * g + 1]),
         per_object=problem.per_object,
         rms=float(math.sqrt(np.mean(pos_err**2))) if pos_err.size else math.nan,
         residuals_p99=float(np.percentile(pos_err, 99)) if pos_err.size else math.nan,
@@ -485,4 +690,5 @@ def _result(problem: _Problem, scenario: Scenario, res: Any, std: np.ndarray) ->
         cost=float(res.cost),
         nfev=int(res.nfev),
         status=int(res.status),
+        joined=bool(getattr(res, "joined", False)),
     )
