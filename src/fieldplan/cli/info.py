@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -47,8 +45,9 @@ def solver_info() -> list[tuple[str, str]]:
     ok = state.tuned and mapped == [state.path]
     rows.append(("blasfeo in use", ", ".join(mapped) + (" (checked)" if ok else "")))
     from ..solvers.fatrop import direct_driver
+    from ..solvers.fatrop_direct import cxx_compiler
 
-    cxx = shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+    cxx = cxx_compiler()
     if not direct_driver():
         rows.append(("fatrop driver", "CasADi's nlpsol interface (FIELDPLAN_FATROP_DRIVER)"))
     elif cxx is None:

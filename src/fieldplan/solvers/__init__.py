@@ -237,15 +237,16 @@ def prefetch(scenario: Scenario, model: Model, warm: bool = False) -> None:
     """Start loading, in the background, what the backend chosen for ``scenario`` will need
     (a compiled FATROP solver, set up before), so that it loads while the caller computes
     the initial guess; nothing when another backend is chosen or nothing is cached."""
+    from .fatrop import Shape, direct_driver, prefetch_solver
+
+    if direct_driver():  # the direct driver loads no CasADi solver: nothing to choose
+        return
     try:
         backend, _ = choose_backend(scenario)
     except ValueError:  # no method: the solve says so
         return
     if backend.name == "fatrop":
-        from .fatrop import Shape, direct_driver, prefetch_solver
-
-        if not direct_driver():  # the direct driver loads no CasADi solver
-            prefetch_solver(Shape.of(scenario, model), scenario, warm=warm)
+        prefetch_solver(Shape.of(scenario, model), scenario, warm=warm)
 
 
 def build_transcription(

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 #: Optimization level of the generated code (``$FIELDPLAN_KERNEL_OPT`` overrides it, e.g.
 #: ``-O0`` to compile about five times faster for slower evaluation: see
@@ -139,24 +140,49 @@ def compiled_library(
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     key = f"{key}{opt_level().replace('-', '_')}"
-    lib = folder / f"fatrop_{key}.so"
+
+    def write(tmp: Path) -> tuple[str, Path]:
+        cc = _compiler()  # before any code is generated
+        src = tmp / f"fatrop_{key}.c"
+        generate(src)
+        src.write_text(add_guard(src.read_text(), nx))
+        return cc, src
+
+    return build_cached(folder / f"fatrop_{key}.so", key, write,
+                        lambda made, out: _compile(*made, out), "the FATROP kernels", log)
+
+
+_T = TypeVar("_T")
+
+
+def build_cached(lib: Path, key: str, write: Callable[[Path], _T],
+                 build: Callable[[_T, Path], None], what: str,
+                 log: Callable[[str], None] | None = None) -> CompiledLibrary:
+    """``lib`` from the compile cache, or built now under a file lock (another process may
+    be building the same file): ``write(folder)`` writes the sources into a temporary
+    folder and returns what ``build(made, out)`` needs to compile them into ``out``, which
+    is then installed atomically. ``what`` names the library in the log line; the
+    returned record has the two steps' times.
+
+    Raises
+    ------
+    RuntimeError
+        Whatever ``write`` or ``build`` raise (no compiler, a failed compile).
+    """
     if lib.exists():
         return CompiledLibrary(lib, key, False, 0.0, 0.0)
-    cc = _compiler()  # before any code is generated
-    with open(folder / f"fatrop_{key}.lock", "w") as lock:
+    with open(lib.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if lib.exists():  # another process compiled it meanwhile
             return CompiledLibrary(lib, key, False, 0.0, 0.0)
         with tempfile.TemporaryDirectory(prefix="fieldplan-kernels-") as tmp:
-            src = Path(tmp) / f"fatrop_{key}.c"
             t0 = time.perf_counter()
-            generate(src)
-            src.write_text(add_guard(src.read_text(), nx))
+            made = write(Path(tmp))
             t1 = time.perf_counter()
             if log is not None:
-                log(f"compiling the FATROP kernels for this problem shape ({key}) ...")
+                log(f"compiling {what} for this problem shape ({key}) ...")
             out = Path(tmp) / lib.name
-            _compile(cc, src, out)
+            build(made, out)
             t2 = time.perf_counter()
             _install(out, lib)
     return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
@@ -207,9 +233,15 @@ def compiled_source(key: str, source: str) -> Path:
     return lib
 
 
+def which_compiler(variable: str, name: str, fallback: str) -> str | None:
+    """The path of the compiler ``$variable`` names, else ``name``, else ``fallback``
+    (None: none is found), e.g. ``("CC", "cc", "gcc")``."""
+    return shutil.which(os.environ.get(variable, name)) or shutil.which(fallback)
+
+
 def _compiler() -> str:
     """The C compiler (``$CC``, else ``cc``, else ``gcc``)."""
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    cc = which_compiler("CC", "cc", "gcc")
     if cc is None:
         raise RuntimeError("no C compiler (cc) to compile the FATROP kernels")
     return cc
@@ -234,6 +266,6 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 __all__ = [
-    "CompiledLibrary", "cache_dir", "cached_library", "compiled_library", "compiled_source",
-    "shape_key", "slot_copy",
+    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_library",
+    "compiled_source", "shape_key", "slot_copy", "which_compiler",
 ]

@@ -20,12 +20,8 @@ also used, with one line saying so, where no C++ compiler builds this driver.
 from __future__ import annotations
 
 import ctypes
-import fcntl
-import os
-import shutil
 import subprocess
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,7 +32,14 @@ import numpy as np
 from ..model import Model
 from ..scenario import Scenario
 from . import stage_c
-from .compiled import CompiledLibrary, _install, cache_dir, opt_level, shape_key
+from .compiled import (
+    CompiledLibrary,
+    build_cached,
+    cache_dir,
+    opt_level,
+    shape_key,
+    which_compiler,
+)
 from .fatrop import FatropDriver, Shape, StageLayout, _kernels, build_fatrop
 from .fatrop_direct_c import driver_source
 from .transcription import Transcription
@@ -79,8 +82,14 @@ def _kernel_source(s: Shape) -> tuple[str, str]:
     return kernels, driver_source(s, sizes, lay.n_w, lay.n_g, pats)  # type: ignore[arg-type]
 
 
+def cxx_compiler() -> str | None:
+    """The C++ compiler the driver is built with (``$CXX``, else ``c++``, else ``g++``),
+    or None."""
+    return which_compiler("CXX", "c++", "g++")
+
+
 def _cxx() -> str:
-    cxx = shutil.which(os.environ.get("CXX", "c++")) or shutil.which("g++")
+    cxx = cxx_compiler()
     if cxx is None:
         raise RuntimeError("no C++ compiler (c++) to compile the direct FATROP driver")
     return cxx
@@ -98,34 +107,27 @@ def direct_library(s: Shape, log: Callable[[str], None] | None = None) -> Compil
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     key = shape_key("fatrop-direct", DRIVER_VERSION, s.key()) + opt_level().replace("-", "_")
-    lib = folder / f"direct_{key}.so"
-    if lib.exists():
-        return CompiledLibrary(lib, key, False, 0.0, 0.0)
-    cxx = _cxx()
-    with open(folder / f"direct_{key}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if lib.exists():
-            return CompiledLibrary(lib, key, False, 0.0, 0.0)
-        with tempfile.TemporaryDirectory(prefix="fieldplan-direct-") as tmp:
-            t0 = time.perf_counter()
-            kernels, driver = _kernel_source(s)
-            (Path(tmp) / "kernels.c").write_text(kernels)
-            (Path(tmp) / "driver.cpp").write_text(driver)
-            t1 = time.perf_counter()
-            if log is not None:
-                log(f"compiling the direct FATROP driver for this problem shape ({key}) ...")
-            out = Path(tmp) / lib.name
-            cas = casadi_folder()
-            cmd = [cxx, opt_level(), "-fPIC", "-shared", "-x", "c", f"{tmp}/kernels.c",
-                   "-x", "c++", f"{tmp}/driver.cpp", "-o", str(out), f"-I{cas / 'include'}",
-                   f"-L{cas}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{cas}", "-lm"]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling the direct FATROP driver failed: "
-                                   f"{proc.stderr[-600:]}")
-            t2 = time.perf_counter()
-            _install(out, lib)
-    return CompiledLibrary(lib, key, True, t1 - t0, t2 - t1)
+
+    def write(tmp: Path) -> tuple[str, Path]:
+        cxx = _cxx()  # before any code is generated
+        kernels, driver = _kernel_source(s)
+        (tmp / "kernels.c").write_text(kernels)
+        (tmp / "driver.cpp").write_text(driver)
+        return cxx, tmp
+
+    def build(made: tuple[str, Path], out: Path) -> None:
+        cxx, tmp = made
+        cas = casadi_folder()
+        cmd = [cxx, opt_level(), "-fPIC", "-shared", "-x", "c", f"{tmp}/kernels.c",
+               "-x", "c++", f"{tmp}/driver.cpp", "-o", str(out), f"-I{cas / 'include'}",
+               f"-L{cas}", "-lfatrop", "-lblasfeo", f"-Wl,-rpath,{cas}", "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling the direct FATROP driver failed: "
+                               f"{proc.stderr[-600:]}")
+
+    return build_cached(folder / f"direct_{key}.so", key, write, build,
+                        "the direct FATROP driver", log)
 
 
 _P = ctypes.POINTER(ctypes.c_double)
@@ -210,4 +212,5 @@ def build_fatrop_direct(scenario: Scenario, model: Model) -> Transcription:
     return build_fatrop(scenario, model, driver=DIRECT_DRIVER)
 
 
-__all__ = ["DIRECT_DRIVER", "DirectSolver", "build_fatrop_direct", "direct_library"]
+__all__ = ["DIRECT_DRIVER", "DirectSolver", "build_fatrop_direct", "cxx_compiler",
+           "direct_library"]
