@@ -1,0 +1,467 @@
+"""The ``riccati`` method's solver: a primal-dual interior-point method on the stage structure.
+
+The algorithm is IPOPT's (Waechter and Biegler, Math. Program. 106, 2006), kept to what
+this problem needs; FATROP runs the same one. Inequality rows ``g(x_k) >= 0`` (collisions,
+disc goals) get slacks ``g - s = 0, s >= 0``; bounds on states and commands and the slacks
+get a logarithmic barrier with primal-dual multipliers; the barrier parameter ``mu``
+decreases monotonically (Fiacco-McCormick: ``mu <- max(tol / 10, min(kappa_mu mu,
+mu^theta_mu))`` once the barrier problem is solved to ``kappa_eps mu``); steps keep the
+fraction ``tau = max(0.99, 1 - mu)`` to the boundary and are accepted by a filter line
+search on (constraint violation, barrier objective). Wrong inertia (a stage Hessian that is
+not positive definite) is corrected by a multiple of the identity on the primal variables,
+as IPOPT's ``delta_w``.
+
+Each Newton system is solved by :func:`fieldplan.solvers.riccati_lq.solve_lq` (or its
+compiled twin): bounds and slacks condensed into the stage blocks, commands eliminated
+through the field's low-rank structure. There is no restoration phase: a line search that
+fails ends the solve (``status = "Restoration_Failed"``) and the caller falls back.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import riccati_ocp as ocp
+from .riccati_lq import InertiaError, LqProblem, LqStep, solve_lq
+
+
+@dataclass(frozen=True)
+class IpmOptions:
+    """Settings (IPOPT's names and defaults where they exist).
+
+    Attributes
+    ----------
+    tol, max_iter
+        Convergence tolerance of the scaled optimality error, iteration limit.
+    mu_init, bound_push, bound_frac
+        Initial barrier parameter; how far the start is pushed inside its bounds.
+    kappa_eps, kappa_mu, theta_mu
+        When and how ``mu`` decreases.
+    """
+
+    tol: float = 1e-6
+    max_iter: int = 3000
+    mu_init: float = 0.1
+    bound_push: float = 1e-2
+    bound_frac: float = 1e-2
+    kappa_eps: float = 10.0
+    kappa_mu: float = 0.2
+    theta_mu: float = 1.5
+    tau_min: float = 0.99
+    s_max: float = 100.0
+    kappa_sigma: float = 1e10
+    delta_w0: float = 1e-4
+    delta_w_min: float = 1e-20
+    delta_w_max: float = 1e40
+    max_soc: int = 4
+
+
+@dataclass
+class IpmResult:
+    """The last iterate and how the solve ended.
+
+    Attributes
+    ----------
+    x, v
+        ``(N, nx)`` scaled states, ``(K, A)`` commands.
+    status
+        IPOPT's names: ``Solve_Succeeded``, ``Maximum_Iterations_Exceeded``,
+        ``User_Requested_Stop``, ``Restoration_Failed``, ``Invalid_Number_Detected``.
+    iterations
+        Newton steps taken.
+    lam, y
+        Multipliers of the dynamics ``(K, nx)`` and of the inequality rows ``(N - 1, R)``.
+    times
+        Seconds in ``evaluation``, ``linear_algebra`` (the recursion), ``line_search`` and
+        ``total``.
+    """
+
+    x: np.ndarray
+    v: np.ndarray
+    status: str
+    iterations: int
+    lam: np.ndarray
+    y: np.ndarray
+    times: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+#: ``lq(problem) -> step`` (raises InertiaError): the Newton system's solver.
+LqSolver = Callable[[LqProblem], LqStep]
+#: ``callback(iteration, x, v, objective, violation) -> stop``.
+Callback = Callable[[int, np.ndarray, np.ndarray, float, float], bool]
+
+
+@dataclass
+class _Point:
+    x: np.ndarray
+    v: np.ndarray
+    s: np.ndarray
+
+
+class _Box:
+    """Finite bounds of one array of variables, with their multipliers."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, free: np.ndarray) -> None:
+        self.has_lo = np.isfinite(lo) & free
+        self.has_hi = np.isfinite(hi) & free
+        self.lo = np.where(self.has_lo, lo, 0.0)
+        self.hi = np.where(self.has_hi, hi, 0.0)
+
+    def gaps(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distances to the lower and upper bounds (1 where there is none)."""
+        return (np.where(self.has_lo, z - self.lo, 1.0), np.where(self.has_hi, self.hi - z, 1.0))
+
+    def push(self, z: np.ndarray, push: float, frac: float) -> np.ndarray:
+        """IPOPT's start inside the bounds."""
+        both = self.has_lo & self.has_hi
+        width = np.where(both, self.hi - self.lo, np.inf)
+        pl = np.minimum(push * np.maximum(1.0, np.abs(self.lo)), frac * width)
+        pu = np.minimum(push * np.maximum(1.0, np.abs(self.hi)), frac * width)
+        z = np.where(self.has_lo, np.maximum(z, self.lo + pl), z)
+        return np.where(self.has_hi, np.minimum(z, self.hi - pu), z)
+
+    def barrier(self, z: np.ndarray) -> float:
+        gl, gu = self.gaps(z)
+        return -float(np.sum(np.log(gl[self.has_lo])) + np.sum(np.log(gu[self.has_hi])))
+
+    def max_step(self, z: np.ndarray, dz: np.ndarray, tau: float) -> float:
+        gl, gu = self.gaps(z)
+        a = 1.0
+        m = self.has_lo & (dz < 0)
+        if np.any(m):
+            a = min(a, float(np.min(-tau * gl[m] / dz[m])))
+        m = self.has_hi & (dz > 0)
+        if np.any(m):
+            a = min(a, float(np.min(tau * gu[m] / dz[m])))
+        return a
+
+
+def _max_pos_step(z: np.ndarray, dz: np.ndarray, tau: float, mask: np.ndarray | None = None
+                  ) -> float:
+    m = dz < 0 if mask is None else (dz < 0) & mask
+    return min(1.0, float(np.min(-tau * z[m] / dz[m]))) if np.any(m) else 1.0
+
+
+def solve_ipm(
+    o: ocp.OcpData,
+    x0: np.ndarray,
+    v0: np.ndarray,
+    x_bounds: tuple[np.ndarray, np.ndarray],
+    v_bounds: tuple[np.ndarray, np.ndarray],
+    options: IpmOptions | None = None,
+    lq: LqSolver = solve_lq,
+    callback: Callback | None = None,
+    warm: dict[str, np.ndarray] | None = None,
+) -> IpmResult:
+    """Solve the problem of :mod:`fieldplan.solvers.riccati_ocp` from ``(x0, v0)``.
+
+    ``x_bounds`` ``(N, nx)`` each: knot 0 must be held (equal bounds), as may any part of
+    the last knot; no other variable may be. ``warm``: multipliers of an earlier solve
+    (``lam``, ``y``) to start from.
+
+    Raises
+    ------
+    ValueError
+        When a variable other than the first knot's and the last knot's is held.
+    """
+    opt = options or IpmOptions()
+    t_start = time.perf_counter()
+    times = {"evaluation": 0.0, "linear_algebra": 0.0, "line_search": 0.0}
+    n, nx = x0.shape
+    n_st = n - 1
+    xl, xu = x_bounds
+    held = xl == xu
+    if not np.all(held[0]):
+        raise ValueError("the riccati method needs the first knot's states held")
+    if np.any(held[1:-1]):
+        raise ValueError("the riccati method holds states only at the first and last knots")
+    free_x = ~held
+    fixed_last = held[-1]
+    bx = _Box(xl, xu, free_x)
+    bv = _Box(v_bounds[0], v_bounds[1], np.ones_like(v0, dtype=bool))
+    gam = o.gam()
+    push = opt.bound_push
+    x = np.where(held, xl, bx.push(np.asarray(x0, dtype=float), push, opt.bound_frac))
+    v = bv.push(np.asarray(v0, dtype=float), push, opt.bound_frac)
+
+    def rows(xk: np.ndarray) -> ocp.PathRows:
+        return ocp.path_rows(o, xk[1:], last=True)
+
+    t0 = time.perf_counter()
+    pr = rows(x)
+    times["evaluation"] += time.perf_counter() - t0
+    n_rows = pr.value.shape[1]
+    s = np.maximum(pr.value, push * np.maximum(1.0, np.abs(pr.value)))
+    mu = opt.mu_init
+    lam = np.zeros((n_st, nx)) if warm is None else np.array(warm["lam"], dtype=float)
+    zs = mu / s
+    y = zs.copy() if warm is None else np.maximum(np.array(warm["y"], dtype=float), 0.0)
+    if warm is not None:
+        zs = np.maximum(y, mu / s * 1e-2)
+    gxl, gxu = bx.gaps(x)
+    gvl, gvu = bv.gaps(v)
+    zxl, zxu = np.where(bx.has_lo, mu / gxl, 0.0), np.where(bx.has_hi, mu / gxu, 0.0)
+    zvl, zvu = np.where(bv.has_lo, mu / gvl, 0.0), np.where(bv.has_hi, mu / gvu, 0.0)
+    delta_last = 0.0
+    filt: list[tuple[float, float]] = []
+
+    def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray, ocp.PathRows]:
+        f = ocp.field(o, pt.x[:-1], pt.v)
+        h = ocp.step(o, pt.x[:-1], pt.v, f) - pt.x[1:]
+        prow = rows(pt.x)
+        return h, prow.value - pt.s, prow
+
+    def theta_of(h: np.ndarray, rc: np.ndarray) -> float:
+        return float(np.sum(np.abs(h)) + np.sum(np.abs(rc)))
+
+    def phi_of(pt: _Point, mu_: float) -> float:
+        return float(np.sum(pt.v * pt.v) + mu_ * (bx.barrier(pt.x) + bv.barrier(pt.v)
+                                                 - np.sum(np.log(pt.s))))
+
+    n_free = int(np.sum(free_x)) + v.size + s.size
+    status = "Maximum_Iterations_Exceeded"
+    it = 0
+    h = rc = None
+    info: dict[str, Any] = {"mu": [], "delta_w": [], "alpha": [], "soc": 0}
+    theta_max = theta_min = None
+    while True:
+        te = time.perf_counter()
+        fld = ocp.field(o, x[:-1], v)
+        h = ocp.step(o, x[:-1], v, fld) - x[1:]
+        A = ocp.step_jacobian(o, v, fld)
+        G = ocp.force_maps(o, fld)
+        S, Qd = ocp.step_curvature(o, v, lam, fld)
+        pr = rows(x)
+        rc = pr.value - s
+        J = pr.jac  # (N-1, R, nx)
+        times["evaluation"] += time.perf_counter() - te
+        theta = theta_of(h, rc)
+        if theta_max is None:
+            theta_max = 1e4 * max(1.0, theta)
+            theta_min = 1e-4 * max(1.0, theta)
+        # optimality error (IPOPT's scaled E_mu)
+        gxl, gxu = bx.gaps(x)
+        gvl, gvu = bv.gaps(v)
+        gl_x = np.zeros((n, nx))
+        gl_x[:-1] += np.einsum("kij,ki->kj", A, lam)
+        gl_x[1:] -= lam
+        gl_x[1:] -= np.einsum("kri,kr->ki", J, y)
+        gl_x += -zxl + zxu
+        gl_x = np.where(free_x, gl_x, 0.0)
+        btl = np.einsum("if,ki->kf", gam, lam)  # Gam^T lam (K, F)
+        gl_v = 2 * v + np.einsum("kfa,kf->ka", G, btl) - zvl + zvu
+        dual_inf = max(float(np.max(np.abs(gl_x))), float(np.max(np.abs(gl_v))),
+                       float(np.max(np.abs(y - zs))) if n_rows else 0.0)
+        primal_inf = max(float(np.max(np.abs(h))), float(np.max(np.abs(rc))) if n_rows else 0.0)
+
+        def compl(mu_: float) -> float:
+            parts = [np.abs(s * zs - mu_).ravel() if n_rows else np.zeros(0),
+                     np.abs(gxl * zxl - mu_)[bx.has_lo], np.abs(gxu * zxu - mu_)[bx.has_hi],
+                     np.abs(gvl * zvl - mu_)[bv.has_lo], np.abs(gvu * zvu - mu_)[bv.has_hi]]
+            return max((float(np.max(p_)) for p_ in parts if p_.size), default=0.0)
+
+        zsum = float(np.sum(zs) + np.sum(zxl) + np.sum(zxu) + np.sum(zvl) + np.sum(zvu))
+        nz = int(s.size + bx.has_lo.sum() + bx.has_hi.sum() + bv.has_lo.sum()
+                 + bv.has_hi.sum())
+        msum = float(np.sum(np.abs(lam)) + np.sum(np.abs(y)))
+        s_d = max(opt.s_max, (msum + zsum) / max(1, lam.size + y.size + nz)) / opt.s_max
+        s_c = max(opt.s_max, zsum / max(1, nz)) / opt.s_max
+        err0 = max(dual_inf / s_d, primal_inf, compl(0.0) / s_c)
+        if not math.isfinite(err0):
+            status = "Invalid_Number_Detected"
+            break
+        if callback is not None and callback(it, x, v, float(np.sum(v * v)), primal_inf):
+            status = "User_Requested_Stop"
+            break
+        if err0 <= opt.tol:
+            status = "Solve_Succeeded"
+            break
+        if it >= opt.max_iter:
+            break
+        # barrier parameter
+        while max(dual_inf / s_d, primal_inf, compl(mu) / s_c) <= opt.kappa_eps * mu \
+                and mu > opt.tol / 10:
+            mu = max(opt.tol / 10, min(opt.kappa_mu * mu, mu**opt.theta_mu))
+            filt = []
+        tau = max(opt.tau_min, 1.0 - mu)
+        info["mu"].append(mu)
+        # the Newton system
+        sig_s = zs / s
+        sx = np.where(bx.has_lo, zxl / gxl, 0.0) + np.where(bx.has_hi, zxu / gxu, 0.0)
+        sv = np.where(bv.has_lo, zvl / gvl, 0.0) + np.where(bv.has_hi, zvu / gvu, 0.0)
+        Q = np.zeros((n, nx, nx))
+        Q[:-1] += Qd
+        Q[1:] -= ocp.path_curvature(o, y, last=True)
+        Q[1:] += np.einsum("kri,kr,krj->kij", J, sig_s, J)
+        q = np.zeros((n, nx))
+        q[1:] -= np.einsum("kri,kr->ki", J, mu / s - sig_s * rc)
+        q += np.where(bx.has_lo, -mu / gxl, 0.0) + np.where(bx.has_hi, mu / gxu, 0.0)
+        r = 2 * v - np.where(bv.has_lo, mu / gvl, 0.0) + np.where(bv.has_hi, mu / gvu, 0.0)
+        tl = time.perf_counter()
+        delta = 0.0
+        step = None
+        while step is None:
+            diag = np.where(free_x, sx + delta, 0.0)
+            Qk = Q + diag[:, :, None] * np.eye(nx)[None]
+            pb = LqProblem(Qk, q, S, 2.0 + sv + delta, r, A, G, h, gam, fixed_last,
+                           np.zeros(int(fixed_last.sum())))
+            try:
+                step = lq(pb)
+            except InertiaError:
+                if delta == 0.0:
+                    delta = opt.delta_w0 if delta_last == 0.0 else max(
+                        opt.delta_w_min, delta_last / 3)
+                else:
+                    delta *= 100.0 if delta_last == 0.0 else 8.0
+                if delta > opt.delta_w_max:
+                    break
+        times["linear_algebra"] += time.perf_counter() - tl
+        if step is None:
+            status = "Error_In_Step_Computation"
+            break
+        if delta > 0:
+            delta_last = delta
+        info["delta_w"].append(delta)
+        dx, dv = step.dx, step.dv
+        dxr = np.where(free_x, dx, 0.0)
+        ds = np.einsum("kri,ki->kr", J, dxr[1:]) + rc
+        dy = mu / s - sig_s * ds - y
+        dzs = mu / s - zs - sig_s * ds
+        sxl = np.where(bx.has_lo, zxl / gxl, 0.0)
+        sxu = np.where(bx.has_hi, zxu / gxu, 0.0)
+        svl = np.where(bv.has_lo, zvl / gvl, 0.0)
+        svu = np.where(bv.has_hi, zvu / gvu, 0.0)
+        dzxl = np.where(bx.has_lo, mu / gxl - zxl - sxl * dxr, 0.0)
+        dzxu = np.where(bx.has_hi, mu / gxu - zxu + sxu * dxr, 0.0)
+        dzvl = np.where(bv.has_lo, mu / gvl - zvl - svl * dv, 0.0)
+        dzvu = np.where(bv.has_hi, mu / gvu - zvu + svu * dv, 0.0)
+        a_max = min(bx.max_step(x, dxr, tau), bv.max_step(v, dv, tau),
+                    _max_pos_step(s, ds, tau))
+        a_z = min(_max_pos_step(zs, dzs, tau), _max_pos_step(zxl, dzxl, tau, bx.has_lo),
+                  _max_pos_step(zxu, dzxu, tau, bx.has_hi),
+                  _max_pos_step(zvl, dzvl, tau, bv.has_lo),
+                  _max_pos_step(zvu, dzvu, tau, bv.has_hi))
+        # filter line search
+        tls = time.perf_counter()
+        cur = _Point(x, v, s)
+        phi = phi_of(cur, mu)
+        grad_phi = (float(np.sum(np.where(bx.has_lo, -mu / gxl, 0.0) * dxr)
+                          + np.sum(np.where(bx.has_hi, mu / gxu, 0.0) * dxr))
+                    + float(np.sum(r * dv)) - float(np.sum(mu / s * ds)))
+        alpha = a_max
+        accepted = None
+        a_min = 0.05 * min(1e-5, 1e-8 * theta / -grad_phi if grad_phi < 0 else 1e-5,
+                           theta**1.1 / (-grad_phi) ** 2.3 if grad_phi < 0 else 1e-5)
+        if grad_phi >= 0:
+            a_min = 0.05 * 1e-5
+        a_min = min(a_min, 0.05 * 1e-5)
+        first = True
+        while alpha >= a_min:
+            trial = _Point(x + alpha * dxr, v + alpha * dv, s + alpha * ds)
+            ht, rct, _ = constraint_parts(trial)
+            th_t, ph_t = theta_of(ht, rct), phi_of(trial, mu)
+            ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
+                                     theta_min, filt)
+            if not ok and first and th_t >= theta and opt.max_soc > 0:
+                # second-order correction (IPOPT's): the constraints' values at the trial
+                soc = _soc(lq, pb, ht, rct, h, rc, sig_s, J, free_x, tau, x, v, s, bx, bv, alpha,
+                           opt.max_soc, constraint_parts, theta_of, phi_of, mu, theta, phi,
+                           grad_phi, theta_max, theta_min, filt)
+                if soc is not None:
+                    trial, th_t, ph_t, f_type = soc
+                    info["soc"] += 1
+                    ok = True
+            first = False
+            if ok:
+                accepted = (trial, f_type, th_t, ph_t)
+                break
+            alpha *= 0.5
+        times["line_search"] += time.perf_counter() - tls
+        if accepted is None:
+            status = "Restoration_Failed"
+            break
+        trial, f_type, th_t, ph_t = accepted
+        if not f_type:
+            filt.append(((1 - 1e-5) * theta, phi - 1e-8 * theta))
+        info["alpha"].append(alpha)
+        x, v, s = trial.x, trial.v, trial.s
+        lam = lam + alpha * (step.lam - lam)
+        y = y + alpha * dy
+        zs = zs + a_z * dzs
+        zxl, zxu = zxl + a_z * dzxl, zxu + a_z * dzxu
+        zvl, zvu = zvl + a_z * dzvl, zvu + a_z * dzvu
+        # IPOPT's safeguard: the multipliers stay within kappa_sigma of mu / slack
+        k_s = opt.kappa_sigma
+        zs = np.clip(zs, mu / (k_s * s), k_s * mu / s)
+        gxl, gxu = bx.gaps(x)
+        gvl, gvu = bv.gaps(v)
+        zxl = np.where(bx.has_lo, np.clip(zxl, mu / (k_s * gxl), k_s * mu / gxl), 0.0)
+        zxu = np.where(bx.has_hi, np.clip(zxu, mu / (k_s * gxu), k_s * mu / gxu), 0.0)
+        zvl = np.where(bv.has_lo, np.clip(zvl, mu / (k_s * gvl), k_s * mu / gvl), 0.0)
+        zvu = np.where(bv.has_hi, np.clip(zvu, mu / (k_s * gvu), k_s * mu / gvu), 0.0)
+        it += 1
+    times["total"] = time.perf_counter() - t_start
+    info["n_free"] = n_free
+    return IpmResult(x, v, status, it, lam, y, times, info)
+
+
+def _acceptable(theta: float, phi: float, th_t: float, ph_t: float, alpha: float,
+                grad_phi: float, theta_max: float, theta_min: float,
+                filt: list[tuple[float, float]]) -> tuple[bool, bool]:
+    """IPOPT's filter test of a trial point: (accepted, by the Armijo condition)."""
+    if not (math.isfinite(th_t) and math.isfinite(ph_t)) or th_t > theta_max:
+        return False, False
+    for ft, fp in filt:
+        if th_t >= ft and ph_t >= fp:
+            return False, False
+    switching = grad_phi < 0 and alpha * (-grad_phi) ** 2.3 > theta**1.1
+    if theta <= theta_min and switching:
+        return ph_t <= phi + 1e-8 * alpha * grad_phi, True
+    return th_t <= (1 - 1e-5) * theta or ph_t <= phi - 1e-8 * theta, False
+
+
+def _soc(lq: LqSolver, pb: LqProblem, ht: np.ndarray, rct: np.ndarray, h: np.ndarray,
+         rc: np.ndarray, sig_s: np.ndarray, J: np.ndarray, free_x: np.ndarray, tau: float, x: np.ndarray,
+         v: np.ndarray, s: np.ndarray, bx: _Box, bv: _Box, alpha: float, max_soc: int,
+         parts: Any, theta_of: Any, phi_of: Any, mu: float, theta: float, phi: float,
+         grad_phi: float, theta_max: float, theta_min: float,
+         filt: list[tuple[float, float]]) -> tuple[_Point, float, float, bool] | None:
+    """IPOPT's second-order correction of a rejected first trial: the step again, with the
+    constraints' right-hand side ``alpha c(w) + c(w + alpha d)`` (accumulated)."""
+    c_h, c_r = alpha * h + ht, alpha * rc + rct
+    th_old = theta_of(ht, rct)
+    for _ in range(max_soc):
+        # the slack rows enter the condensed gradient as -J^T (mu / s - Sigma_s rc)
+        q = pb.q.copy()
+        q[1:] += np.einsum("kri,kr->ki", J, sig_s * (c_r - rc))
+        try:
+            step = lq(LqProblem(pb.Q, q, pb.S, pb.R, pb.r, pb.A, pb.G, c_h, pb.gam,
+                                pb.fixed, pb.e))
+        except InertiaError:
+            return None
+        dxr = np.where(free_x, step.dx, 0.0)
+        ds = np.einsum("kri,ki->kr", J, dxr[1:]) + c_r
+        a_soc = min(bx.max_step(x, dxr, tau), bv.max_step(v, step.dv, tau),
+                    _max_pos_step(s, ds, tau))
+        trial = _Point(x + a_soc * dxr, v + a_soc * step.dv, s + a_soc * ds)
+        ht2, rct2, _ = parts(trial)
+        th_t, ph_t = theta_of(ht2, rct2), phi_of(trial, mu)
+        ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
+                                 theta_min, filt)
+        if ok:
+            return trial, th_t, ph_t, f_type
+        if th_t > 0.99 * th_old:
+            return None
+        th_old = th_t
+        c_h, c_r = a_soc * c_h + ht2, a_soc * c_r + rct2
+    return None
+
+
+__all__ = ["IpmOptions", "IpmResult", "solve_ipm"]

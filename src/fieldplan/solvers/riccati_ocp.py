@@ -1,0 +1,311 @@
+"""The ``riccati`` method's problem: paper eq. (14) stage by stage, evaluated with numpy.
+
+The problem is the FATROP method's (:mod:`fieldplan.solvers.fatrop`): scaled states
+``x_k`` (``nx = M 2D``) on ``N`` knots, commands ``v_k`` (``A``) on the ``K = N - 1``
+stages, the held-force step ``x_{k+1} = Phi(x_k, v_k)`` (exact RK4 or Euler), the collision
+rows of eq. (24) at every knot after the first, the disc goals at the last knot, bounds on
+states and commands, cost ``sum_k v_k^T v_k``. The scenario's values come as the FATROP
+method's parameter vector (:func:`fieldplan.solvers.fatrop.parameters`).
+
+What the structured solver (:mod:`fieldplan.solvers.riccati_lq`) needs of it is written out
+in closed form, for all stages at once (arrays with the stage first):
+
+- the step is ``x_{k+1} = Phi(x_k, v_k)``, with ``d Phi / d v = Gam G_k``: ``Gam (nx, 2M)``
+  is constant (the held force's effect on positions and velocities) and ``G_k (2M, A)`` is
+  the force map of eq. (20) at the knot's positions; the commands enter nothing else, so
+  the Lagrangian's Hessian in ``v`` is the cost's ``2 I``;
+- ``d Phi / d x`` is block diagonal (one ``2D x 2D`` block per object);
+- the Lagrangian's curvature couples commands and positions (``S_k (A, nx)``) and the
+  positions of one object (dynamics), or of a pair (collisions).
+
+Notation as in :mod:`fieldplan.solvers.stage_c`: ``d_a = X_a - p``, ``r_a = |d_a|^2 + b^2``,
+``w_a = c / r_a^3``, force ``F = sum_a w_a d_a v_a``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..notation import pair_indices
+
+
+@dataclass(frozen=True)
+class OcpData:
+    """The scenario's values, in the units of the scaled problem.
+
+    Attributes
+    ----------
+    n_objects, dim, n_knots
+        ``M, D, N``.
+    coils
+        ``(A, D)`` actuator positions, m.
+    c, b, me
+        ``(M,)`` field constants and effective masses.
+    h, s_p, s_v
+        Step, position and velocity scales.
+    pairs, dmin
+        ``(P, 2)`` object pairs of eq. (25) and their smallest center distances ``(P,)``.
+    goals, goal_center, goal_tol
+        Objects with a disc goal ``(G,)``, its centers ``(G, D)`` and tolerances ``(G,)``.
+    rk4
+        The exact held-force step (else Euler).
+    """
+
+    n_objects: int
+    dim: int
+    n_knots: int
+    coils: np.ndarray
+    c: np.ndarray
+    b: np.ndarray
+    me: np.ndarray
+    h: float
+    s_p: float
+    s_v: float
+    pairs: np.ndarray
+    dmin: np.ndarray
+    goals: np.ndarray
+    goal_center: np.ndarray
+    goal_tol: np.ndarray
+    rk4: bool
+
+    @classmethod
+    def from_parameters(cls, p: np.ndarray, n_knots: int, n_objects: int, dim: int,
+                        n_actuators: int, disc_goals: tuple[int, ...],
+                        integrator: str) -> OcpData:
+        """Decode the FATROP method's parameter vector (same layout)."""
+        m, d, a = n_objects, dim, n_actuators
+        npair, ng = m * (m - 1) // 2, len(disc_goals)
+        i = 0
+
+        def take(n: int) -> np.ndarray:
+            nonlocal i
+            out = np.asarray(p[i:i + n], dtype=np.float64)
+            i += n
+            return out
+
+        coils = take(d * a).reshape(d, a, order="F").T  # CasADi's reshape is column-major
+        c, b, me = take(m), take(m), take(m)
+        h, s_p, s_v = (float(v) for v in take(3))
+        dmin = take(npair)
+        gl = take((d + 1) * ng).reshape(ng, d + 1)
+        return cls(m, d, n_knots, np.ascontiguousarray(coils), c, b, me, h, s_p, s_v,
+                   np.asarray(pair_indices(m), dtype=np.int64).reshape(-1, 2), dmin,
+                   np.asarray(disc_goals, dtype=np.int64), gl[:, :d], gl[:, d],
+                   integrator == "rk4")
+
+    @property
+    def nx(self) -> int:
+        """``M 2D``."""
+        return self.n_objects * 2 * self.dim
+
+    @property
+    def n_forces(self) -> int:
+        """``M D``: the force components (rows of ``G_k``)."""
+        return self.n_objects * self.dim
+
+    def gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(M,)`` each: a held force's effect on the scaled position and velocity of its
+        object over one step (``h^2 / (2 m_e s_p)``, 0 with Euler; ``h / (m_e s_v)``)."""
+        gp = self.h**2 / (2 * self.me * self.s_p) if self.rk4 else np.zeros(self.n_objects)
+        return gp, self.h / (self.me * self.s_v)
+
+    def gam(self) -> np.ndarray:
+        """``Gam (nx, M D)``: ``d Phi / d F``, force component ``j D + i`` to the scaled
+        position and velocity rows of axis ``i`` of object ``j``."""
+        m, d = self.n_objects, self.dim
+        gp, gv = self.gains()
+        out = np.zeros((self.nx, m * d))
+        for j in range(m):
+            for ax in range(d):
+                out[j * 2 * d + 2 * ax, j * d + ax] = gp[j]
+                out[j * 2 * d + 2 * ax + 1, j * d + ax] = gv[j]
+        return out
+
+
+@dataclass(frozen=True)
+class Field:
+    """The field of the commands at the stages' positions.
+
+    Attributes
+    ----------
+    d
+        ``(K, M, A, D)`` ``X_a - p``, m.
+    r, w
+        ``(K, M, A)``: ``r_a`` and ``w_a``.
+    force
+        ``(K, M, D)`` force, N.
+    """
+
+    d: np.ndarray
+    r: np.ndarray
+    w: np.ndarray
+    force: np.ndarray
+
+
+def positions(o: OcpData, x: np.ndarray) -> np.ndarray:
+    """``(..., M, D)`` physical positions of scaled states ``(..., nx)``."""
+    return x.reshape(*x.shape[:-1], o.n_objects, 2 * o.dim)[..., 0::2] * o.s_p
+
+
+def field(o: OcpData, x: np.ndarray, v: np.ndarray) -> Field:
+    """The field at the states ``x (K, nx)`` under the commands ``v (K, A)``."""
+    p = positions(o, x)
+    d = o.coils[None, None, :, :] - p[:, :, None, :]
+    r = np.einsum("kmad,kmad->kma", d, d) + (o.b**2)[None, :, None]
+    w = o.c[None, :, None] / r**3
+    force = np.einsum("kma,kmad,ka->kmd", w, d, v)
+    return Field(d, r, w, force)
+
+
+def step(o: OcpData, x: np.ndarray, v: np.ndarray, f: Field | None = None) -> np.ndarray:
+    """``Phi(x_k, v_k)`` of every stage, ``(K, nx)``."""
+    f = field(o, x, v) if f is None else f
+    m, d = o.n_objects, o.dim
+    gp, gv = o.gains()
+    xs = x.reshape(-1, m, d, 2)  # (K, M, D, [pos, vel])
+    out = xs.copy()
+    out[..., 0] += o.h * o.s_v / o.s_p * xs[..., 1] + gp[None, :, None] * f.force
+    out[..., 1] += gv[None, :, None] * f.force
+    return out.reshape(x.shape)
+
+
+def force_maps(o: OcpData, f: Field) -> np.ndarray:
+    """``G_k (K, M D, A)``: ``force = G_k v_k``."""
+    k, m, a, d = f.w.shape[0], o.n_objects, f.w.shape[2], o.dim
+    g = (f.w[..., None] * f.d).transpose(0, 1, 3, 2)  # (K, M, D, A)
+    return np.ascontiguousarray(g.reshape(k, m * d, a))
+
+
+def step_jacobian(o: OcpData, v: np.ndarray, f: Field) -> np.ndarray:
+    """``d Phi / d x_k`` of every stage, ``(K, nx, nx)`` (block diagonal)."""
+    k, m, d = v.shape[0], o.n_objects, o.dim
+    # J_F = sum_a v_a (-w_a I + 6 w_a / r_a d_a d_a^T), per object (K, M, D, D), in N/m
+    vw = v[:, None, :] * f.w
+    jf = -np.sum(vw, axis=2)[..., None, None] * np.eye(d)
+    jf = jf + np.einsum("kma,kmai,kmaj->kmij", 6 * vw / f.r, f.d, f.d)
+    gp, gv = o.gains()
+    out = np.zeros((k, o.nx, o.nx))
+    for j in range(m):
+        base = j * 2 * d
+        for ax in range(d):
+            pr, vr = base + 2 * ax, base + 2 * ax + 1
+            out[:, pr, pr] = 1.0
+            out[:, vr, vr] = 1.0
+            out[:, pr, vr] = o.h * o.s_v / o.s_p
+            for bx in range(d):
+                out[:, pr, base + 2 * bx] += gp[j] * o.s_p * jf[:, j, ax, bx]
+                out[:, vr, base + 2 * bx] += gv[j] * o.s_p * jf[:, j, ax, bx]
+    return out
+
+
+def step_curvature(o: OcpData, v: np.ndarray, lam: np.ndarray,
+                   f: Field) -> tuple[np.ndarray, np.ndarray]:
+    """The Hessian of ``lam_{k+1}^T Phi(x_k, v_k)`` of every stage: ``S (K, A, nx)``
+    (commands by states) and ``Q (K, nx, nx)`` (states; only each object's positions).
+
+    ``lam`` ``(K, nx)`` are the multipliers of ``Phi(x_k, v_k) - x_{k+1} = 0``."""
+    k, m, d, a = v.shape[0], o.n_objects, o.dim, v.shape[1]
+    gp, gv = o.gains()
+    lm = lam.reshape(k, m, d, 2)
+    mu = gp[None, :, None] * lm[..., 0] + gv[None, :, None] * lm[..., 1]  # (K, M, D)
+    s = np.einsum("kmad,kmd->kma", f.d, mu)
+    t = 6 * f.w / f.r
+    # d2 / dp dv_a = s t d_a - w_a mu  (K, M, A, D), times s_p for the scaled positions
+    spv = (s * t)[..., None] * f.d - f.w[..., None] * mu[:, :, None, :]
+    smat = np.zeros((k, a, o.nx))
+    qmat = np.zeros((k, o.nx, o.nx))
+    vt = v[:, None, :] * t  # (K, M, A)
+    u = v[:, None, :] * s * 8 * t / f.r  # 48 w / r^2 = 8 t / r
+    for j in range(m):
+        cols = j * 2 * d + 2 * np.arange(d)
+        smat[:, :, cols] = o.s_p * spv[:, j]
+        dm = np.einsum("ka,kai,kj->kij", vt[:, j], f.d[:, j], mu[:, j])
+        hp = -(dm + dm.transpose(0, 2, 1))
+        hp += np.einsum("ka,kai,kaj->kij", u[:, j], f.d[:, j], f.d[:, j])
+        hp -= np.sum(vt[:, j] * s[:, j], axis=1)[:, None, None] * np.eye(d)
+        qmat[:, cols[:, None], cols[None, :]] = o.s_p**2 * hp
+    return smat, qmat
+
+
+@dataclass(frozen=True)
+class PathRows:
+    """The inequality rows ``g(x) >= 0`` of the knots they are on.
+
+    Attributes
+    ----------
+    value
+        ``(n, R)`` at ``n`` knots: the collision rows of eq. (24) (``P``), then
+        ``1 - |p - goal|^2 / tol^2`` of each disc goal (last knot only: 0 elsewhere,
+        inactive).
+    jac
+        ``(n, R, nx)``.
+    """
+
+    value: np.ndarray
+    jac: np.ndarray
+
+
+def path_rows(o: OcpData, x: np.ndarray, last: bool) -> PathRows:
+    """Rows of the knots ``x (n, nx)``; ``last``: the last of them is the last knot."""
+    n, d = x.shape[0], o.dim
+    pos = x.reshape(n, o.n_objects, 2 * d)[..., 0::2]  # scaled
+    rows = len(o.pairs) + len(o.goals)
+    value = np.zeros((n, rows))
+    jac = np.zeros((n, rows, o.nx))
+    if len(o.pairs):
+        ka, kb = o.pairs[:, 0], o.pairs[:, 1]
+        diff = pos[:, ka] - pos[:, kb]  # (n, P, D)
+        sc = o.s_p**2 / o.dmin**2
+        value[:, :len(ka)] = sc * np.sum(diff * diff, axis=2) - 1.0
+        pr = np.arange(len(ka))
+        for ax in range(d):
+            jac[:, pr, ka * 2 * d + 2 * ax] = 2 * sc * diff[..., ax]
+            jac[:, pr, kb * 2 * d + 2 * ax] = -2 * sc * diff[..., ax]
+    if len(o.goals) and last:
+        gi = len(o.pairs) + np.arange(len(o.goals))
+        diff = pos[-1, o.goals] * o.s_p - o.goal_center  # (G, D), m
+        sc = 1.0 / o.goal_tol**2
+        value[-1, gi] = 1.0 - sc * np.sum(diff * diff, axis=1)
+        for ax in range(d):
+            jac[-1, gi, o.goals * 2 * d + 2 * ax] = -2 * sc * diff[:, ax] * o.s_p
+    if len(o.goals) and n > (1 if last else 0):
+        value[: n - 1 if last else n, len(o.pairs):] = 1.0  # no goal rows there
+    return PathRows(value, jac)
+
+
+def path_curvature(o: OcpData, y: np.ndarray, last: bool) -> np.ndarray:
+    """``sum_i y_i Hess g_i`` at ``n`` knots, ``(n, nx, nx)``, for multipliers
+    ``y (n, R)`` (the rows' Hessians are constant)."""
+    n, d = y.shape[0], o.dim
+    out = np.zeros((n, o.nx, o.nx))
+    idx = 2 * np.arange(d)
+    for i, (ka, kb) in enumerate(o.pairs):
+        wgt = 2 * o.s_p**2 / o.dmin[i] ** 2 * y[:, i]
+        ia, ib = ka * 2 * d + idx, kb * 2 * d + idx
+        out[:, ia, ia] += wgt[:, None]
+        out[:, ib, ib] += wgt[:, None]
+        out[:, ia, ib] -= wgt[:, None]
+        out[:, ib, ia] -= wgt[:, None]
+    if len(o.goals) and last:
+        for gi, j in enumerate(o.goals):
+            wgt = -2 * o.s_p**2 / o.goal_tol[gi] ** 2 * y[-1, len(o.pairs) + gi]
+            ij = j * 2 * d + idx
+            out[-1, ij, ij] += wgt
+    return out
+
+
+__all__ = [
+    "Field",
+    "OcpData",
+    "PathRows",
+    "field",
+    "force_maps",
+    "path_curvature",
+    "path_rows",
+    "positions",
+    "step",
+    "step_curvature",
+    "step_jacobian",
+]
