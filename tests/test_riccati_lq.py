@@ -93,3 +93,56 @@ def test_indefinite_stage_is_reported() -> None:
     pb = _random_problem(rng, n_st=6, nx=6, nf=3, na=9, n_fixed=0, convex=False)
     with pytest.raises(InertiaError):
         solve_lq(pb)
+
+
+def _block_problem(rng: np.random.Generator, n_fixed: int, convex: bool = True) -> LqProblem:
+    """A problem with the structure the compiled recursion assumes: block-diagonal ``A``
+    (blocks of 4), ``S`` nonzero in the even columns, ``Gam`` two nonzeros a column."""
+    pb = _random_problem(rng, n_st=9, nx=8, nf=4, na=11, n_fixed=n_fixed, convex=convex)
+    A = pb.A.copy()
+    mask = np.kron(np.eye(2), np.ones((4, 4))).astype(bool)
+    A[:, ~mask] = 0.0
+    S = pb.S.copy()
+    S[:, :, 1::2] = 0.0
+    gam = np.zeros((8, 4))
+    for f in range(4):
+        gam[2 * f, f], gam[2 * f + 1, f] = rng.uniform(0.5, 1.5, 2)
+    return LqProblem(pb.Q, pb.q, S, pb.R, pb.r, A, pb.G, pb.c, gam, pb.fixed, pb.e)
+
+
+@pytest.mark.parametrize("n_fixed", [0, 3, 8])
+def test_compiled_recursion_matches_reference(n_fixed: int, tmp_path, monkeypatch) -> None:
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    rng = np.random.default_rng(10 + n_fixed)
+    pb = _block_problem(rng, n_fixed)
+    ref, got = solve_lq(pb), lq(pb)
+    for name in ("dx", "dv", "lam", "nu"):
+        a, b = getattr(ref, name), getattr(got, name)
+        assert a.shape == b.shape
+        assert np.all(np.abs(a - b) <= 1e-9 * (1 + np.abs(a))), name
+
+
+def test_compiled_recursion_inertia(tmp_path, monkeypatch) -> None:
+    """Indefinite stages: the compiled recursion raises exactly when the reference does
+    (the terminal rows may make up for some negative stage eigenvalues)."""
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    outcomes = set()
+    for seed in range(12):
+        pb = _block_problem(np.random.default_rng(seed), n_fixed=8, convex=seed % 2 == 0)
+        try:
+            ref = solve_lq(pb)
+        except InertiaError:
+            with pytest.raises(InertiaError):
+                lq(pb)
+            outcomes.add("refused")
+            continue
+        got = lq(pb)
+        assert np.allclose(ref.dx, got.dx, rtol=1e-8, atol=1e-9)
+        outcomes.add("solved")
+    assert outcomes == {"refused", "solved"}

@@ -1,0 +1,107 @@
+"""The reduced Riccati recursion of :mod:`fieldplan.solvers.riccati_lq`, compiled.
+
+The recursion is ``riccati_lq_c.c`` beside this module: sizes are arguments, so one library
+(compiled once into the compile cache, :mod:`fieldplan.solvers.compiled`) serves every
+problem shape. It uses what the numpy reference does not need to know: the step's Jacobian
+is block diagonal (one block per object), the command-state curvature is nonzero only in
+the position columns, and ``Gam`` has two nonzeros a column.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import subprocess
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .compiled import CompiledLibrary, build_cached, cache_dir, shape_key, which_compiler
+from .riccati_lq import InertiaError, LqProblem, LqStep
+
+#: Version of the C code: part of its compile-cache key.
+VERSION = 1
+#: Compiler flags (the library is small: it compiles in about a second).
+FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+SOURCE = Path(__file__).with_name("riccati_lq_c.c")
+
+_I = ctypes.POINTER(ctypes.c_int)
+_D = ctypes.POINTER(ctypes.c_double)
+
+
+def riccati_library(log: Callable[[str], None] | None = None) -> CompiledLibrary:
+    """The compiled recursion, from the compile cache or compiled now.
+
+    Raises
+    ------
+    RuntimeError
+        When no C compiler is found or compiling fails.
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    source = SOURCE.read_text()
+    key = shape_key("riccati-lq", VERSION, FLAGS, source)
+
+    def write(tmp: Path) -> tuple[str, Path]:
+        cc = which_compiler("CC", "cc", "gcc")
+        if cc is None:
+            raise RuntimeError("no C compiler (cc) to compile the Riccati recursion")
+        (tmp / "riccati.c").write_text(source)
+        return cc, tmp / "riccati.c"
+
+    def build(made: tuple[str, Path], out: Path) -> None:
+        cc, src = made
+        proc = subprocess.run([cc, *FLAGS, str(src), "-o", str(out), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling the Riccati recursion failed: {proc.stderr[-400:]}")
+
+    return build_cached(folder / f"riccati_{key}.so", key, write, build,
+                        "the Riccati recursion", log)
+
+
+def _c(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+class CompiledLq:
+    """``solve(problem) -> LqStep`` by the compiled recursion (raises
+    :class:`~fieldplan.solvers.riccati_lq.InertiaError` as the reference does).
+
+    ``block``: the size of the step Jacobian's diagonal blocks (``2 D``); ``s_cols``: the
+    state columns in which the command-state curvature may be nonzero (the positions)."""
+
+    def __init__(self, path: Path, block: int, s_cols: np.ndarray) -> None:
+        self.lib = ctypes.CDLL(str(path))
+        fn = self.lib.fp_riccati
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I]
+        self._fn = fn
+        self.block = int(block)
+        self.s_cols = np.ascontiguousarray(s_cols, dtype=np.int32)
+
+    def __call__(self, pb: LqProblem) -> LqStep:
+        n_st, nx = pb.c.shape
+        nf, na = pb.G.shape[1], pb.G.shape[2]
+        fidx = np.ascontiguousarray(np.flatnonzero(pb.fixed), dtype=np.int32)
+        ins = [_c(a) for a in (pb.Q, pb.q, pb.S, pb.R, pb.r, pb.A, pb.G, pb.c, pb.gam)]
+        e = _c(pb.e)
+        dx, dv = np.zeros((n_st + 1, nx)), np.zeros((n_st, na))
+        lam, nu = np.zeros((n_st, nx)), np.zeros(len(fidx))
+        neg = np.zeros(2, dtype=np.int32)
+        ptr: Any = lambda a: a.ctypes.data_as(_D)  # noqa: E731
+        ret = self._fn(n_st, nx, nf, na, len(fidx), self.block, len(self.s_cols),
+                       self.s_cols.ctypes.data_as(_I), *[ptr(a) for a in ins],
+                       fidx.ctypes.data_as(_I), ptr(e), ptr(dx), ptr(dv), ptr(lam), ptr(nu),
+                       neg.ctypes.data_as(_I))
+        if ret == 4:
+            raise MemoryError("the Riccati recursion could not allocate its workspace")
+        if ret != 0:
+            why = {1: f"{neg[0]} negative stage eigenvalues, {neg[1]} in Psi",
+                   2: "singular", 3: "G R^-1 G^T is not positive definite"}.get(ret, str(ret))
+            raise InertiaError(why)
+        return LqStep(dx, dv, lam, nu)
+
+
+__all__ = ["CompiledLq", "riccati_library"]
