@@ -198,8 +198,8 @@ class PlanSettings:
         Seed of every random choice (RRT).
     method
         ``"auto"`` (default: the fastest method that handles the scenario, see
-        :func:`fieldplan.solvers.choose_backend`), ``"fatrop"``, ``"fast"`` or
-        ``"baseline"`` (eq. 14 as written).
+        :func:`fieldplan.solvers.choose_backend`), ``"riccati"``, ``"fatrop"``, ``"fast"``
+        or ``"baseline"`` (eq. 14 as written).
     max_iter
         Iteration limit of the solver.
     time_limit

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 INTEGRATORS = ("rk4", "euler")
 HOLDS = ("force", "command")
 INITS = ("rrt", "linear")
-METHODS = ("auto", "fatrop", "fast", "baseline")
+METHODS = ("auto", "riccati", "fatrop", "fast", "baseline")
 #: Largest number of knots and of actuators along one axis a scenario may ask for.
 MAX_KNOTS = 100_000
 MAX_GRID = 1000

@@ -1,5 +1,7 @@
 """The solver layer: NLP methods of paper eq. (14) and their solvers, one module each.
 
+- ``riccati``: stage-wise, our interior-point method whose Newton step eliminates the
+  commands through the field's low-rank structure (:mod:`.riccati`).
 - ``fatrop``: stage-wise, compiled per-stage kernels (:mod:`.fatrop`); FATROP on a
   BLASFEO built for this CPU (:mod:`.blasfeo`).
 - ``fast``: no force variables, mapped per-stage kernels, pair screening, coil locality
@@ -149,6 +151,29 @@ class FatropBackend:
         return build_fatrop(scenario, model)
 
 
+@dataclass(frozen=True)
+class RiccatiBackend:
+    """The ``riccati`` method (:mod:`.riccati`)."""
+
+    name: str = "riccati"
+    capabilities: Capabilities = Capabilities(
+        frozenset({"force"}), _INTEGRATORS, frozenset({"monopole"}),
+        frozenset({"rolling", "point"}),
+        obstacles=False, free_time=False, warm_duals=True,
+    )
+
+    def unavailable(self) -> str | None:
+        return None  # numpy stands in for the compiled parts where nothing compiles
+
+    def not_preferred(self, scenario: Scenario) -> str | None:
+        return None
+
+    def build(self, scenario: Scenario, model: Model) -> Transcription:
+        from .riccati import build_riccati
+
+        return build_riccati(scenario, model)
+
+
 class _IpoptBackend:
     """What the IPOPT backends share: IPOPT comes with CasADi, and it is never passed over."""
 
@@ -192,7 +217,8 @@ class BaselineBackend(_IpoptBackend):
 
 
 #: Every backend, the fastest first (measured: ``benchmarks/README.md``).
-BACKENDS: tuple[Backend, ...] = (FatropBackend(), FastBackend(), BaselineBackend())
+BACKENDS: tuple[Backend, ...] = (FatropBackend(), RiccatiBackend(), FastBackend(),
+                                 BaselineBackend())
 
 
 def backend_named(name: str) -> Backend:
@@ -270,6 +296,7 @@ __all__ = [
     "Capabilities",
     "FastBackend",
     "FatropBackend",
+    "RiccatiBackend",
     "backend_named",
     "build_transcription",
     "choose_backend",

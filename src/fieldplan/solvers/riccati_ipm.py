@@ -60,6 +60,8 @@ class IpmOptions:
     delta_w_min: float = 1e-20
     delta_w_max: float = 1e40
     max_soc: int = 4
+    y_init: str = "zero"
+    z_init: float = 0.0
 
 
 @dataclass
@@ -90,6 +92,41 @@ class IpmResult:
     y: np.ndarray
     times: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+
+
+class NumpyStage:
+    """The stage quantities the solver needs, by the numpy reference
+    (:mod:`fieldplan.solvers.riccati_ocp`); the compiled evaluator has the same methods."""
+
+    def __init__(self, o: ocp.OcpData) -> None:
+        self.o = o
+
+    def step(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``Phi(x_k, v_k)``, ``(K, nx)``."""
+        return ocp.step(self.o, x, v)
+
+    def derivatives(self, x: np.ndarray, v: np.ndarray, lam: np.ndarray
+                    ) -> tuple[np.ndarray, ...]:
+        """``(Phi, d Phi / dx, G, S, Q)`` of every stage (:mod:`.riccati_ocp`)."""
+        f = ocp.field(self.o, x, v)
+        s_, q_ = ocp.step_curvature(self.o, v, lam, f)
+        return (ocp.step(self.o, x, v, f), ocp.step_jacobian(self.o, v, f),
+                ocp.force_maps(self.o, f), s_, q_)
+
+    def path(self, x: np.ndarray, last: bool) -> ocp.PathRows:
+        """The inequality rows and their Jacobians at knots ``x``."""
+        return ocp.path_rows(self.o, x, last)
+
+    def path_values(self, x: np.ndarray, last: bool) -> np.ndarray:
+        """The inequality rows' values."""
+        return ocp.path_rows(self.o, x, last).value
+
+    def path_hessian(self, x: np.ndarray, y: np.ndarray, sig: np.ndarray,
+                     last: bool) -> np.ndarray:
+        """``-sum_i y_i Hess g_i + J^T diag(sig) J`` at each knot, ``(n, nx, nx)``."""
+        jac = ocp.path_rows(self.o, x, last).jac
+        return (-ocp.path_curvature(self.o, y, last)
+                + np.einsum("kri,kr,krj->kij", jac, sig, jac))
 
 
 #: ``lq(problem) -> step`` (raises InertiaError): the Newton system's solver.
@@ -159,12 +196,14 @@ def solve_ipm(
     lq: LqSolver = solve_lq,
     callback: Callback | None = None,
     warm: dict[str, np.ndarray] | None = None,
+    stage: Any = None,
 ) -> IpmResult:
     """Solve the problem of :mod:`fieldplan.solvers.riccati_ocp` from ``(x0, v0)``.
 
     ``x_bounds`` ``(N, nx)`` each: knot 0 must be held (equal bounds), as may any part of
     the last knot; no other variable may be. ``warm``: multipliers of an earlier solve
-    (``lam``, ``y``) to start from.
+    (``lam``, ``y``) to start from. ``stage``: the evaluator of the stage quantities
+    (default :class:`NumpyStage`).
 
     Raises
     ------
@@ -191,8 +230,10 @@ def solve_ipm(
     x = np.where(held, xl, bx.push(np.asarray(x0, dtype=float), push, opt.bound_frac))
     v = bv.push(np.asarray(v0, dtype=float), push, opt.bound_frac)
 
+    ev = NumpyStage(o) if stage is None else stage
+
     def rows(xk: np.ndarray) -> ocp.PathRows:
-        return ocp.path_rows(o, xk[1:], last=True)
+        return ev.path(xk[1:], last=True)
 
     t0 = time.perf_counter()
     pr = rows(x)
@@ -201,22 +242,22 @@ def solve_ipm(
     s = np.maximum(pr.value, push * np.maximum(1.0, np.abs(pr.value)))
     mu = opt.mu_init
     lam = np.zeros((n_st, nx)) if warm is None else np.array(warm["lam"], dtype=float)
-    zs = mu / s
-    y = zs.copy() if warm is None else np.maximum(np.array(warm["y"], dtype=float), 0.0)
+    zinit = (lambda gap: mu / gap) if opt.z_init <= 0 else (lambda gap: opt.z_init + 0 * gap)
+    zs = zinit(s)
+    y = (zs.copy() if opt.y_init == "z" else np.zeros_like(s)) if warm is None else \
+        np.maximum(np.array(warm["y"], dtype=float), 0.0)
     if warm is not None:
         zs = np.maximum(y, mu / s * 1e-2)
     gxl, gxu = bx.gaps(x)
     gvl, gvu = bv.gaps(v)
-    zxl, zxu = np.where(bx.has_lo, mu / gxl, 0.0), np.where(bx.has_hi, mu / gxu, 0.0)
-    zvl, zvu = np.where(bv.has_lo, mu / gvl, 0.0), np.where(bv.has_hi, mu / gvu, 0.0)
+    zxl, zxu = np.where(bx.has_lo, zinit(gxl), 0.0), np.where(bx.has_hi, zinit(gxu), 0.0)
+    zvl, zvu = np.where(bv.has_lo, zinit(gvl), 0.0), np.where(bv.has_hi, zinit(gvu), 0.0)
     delta_last = 0.0
     filt: list[tuple[float, float]] = []
 
-    def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray, ocp.PathRows]:
-        f = ocp.field(o, pt.x[:-1], pt.v)
-        h = ocp.step(o, pt.x[:-1], pt.v, f) - pt.x[1:]
-        prow = rows(pt.x)
-        return h, prow.value - pt.s, prow
+    def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray]:
+        h = ev.step(pt.x[:-1], pt.v) - pt.x[1:]
+        return h, ev.path_values(pt.x[1:], last=True) - pt.s
 
     def theta_of(h: np.ndarray, rc: np.ndarray) -> float:
         return float(np.sum(np.abs(h)) + np.sum(np.abs(rc)))
@@ -233,11 +274,8 @@ def solve_ipm(
     theta_max = theta_min = None
     while True:
         te = time.perf_counter()
-        fld = ocp.field(o, x[:-1], v)
-        h = ocp.step(o, x[:-1], v, fld) - x[1:]
-        A = ocp.step_jacobian(o, v, fld)
-        G = ocp.force_maps(o, fld)
-        S, Qd = ocp.step_curvature(o, v, lam, fld)
+        phi, A, G, S, Qd = ev.derivatives(x[:-1], v, lam)
+        h = phi - x[1:]
         pr = rows(x)
         rc = pr.value - s
         J = pr.jac  # (N-1, R, nx)
@@ -296,10 +334,11 @@ def solve_ipm(
         sig_s = zs / s
         sx = np.where(bx.has_lo, zxl / gxl, 0.0) + np.where(bx.has_hi, zxu / gxu, 0.0)
         sv = np.where(bv.has_lo, zvl / gvl, 0.0) + np.where(bv.has_hi, zvu / gvu, 0.0)
+        te = time.perf_counter()
         Q = np.zeros((n, nx, nx))
         Q[:-1] += Qd
-        Q[1:] -= ocp.path_curvature(o, y, last=True)
-        Q[1:] += np.einsum("kri,kr,krj->kij", J, sig_s, J)
+        Q[1:] += ev.path_hessian(x[1:], y, sig_s, last=True)
+        times["evaluation"] += time.perf_counter() - te
         q = np.zeros((n, nx))
         q[1:] -= np.einsum("kri,kr->ki", J, mu / s - sig_s * rc)
         q += np.where(bx.has_lo, -mu / gxl, 0.0) + np.where(bx.has_hi, mu / gxu, 0.0)
@@ -365,7 +404,7 @@ def solve_ipm(
         first = True
         while alpha >= a_min:
             trial = _Point(x + alpha * dxr, v + alpha * dv, s + alpha * ds)
-            ht, rct, _ = constraint_parts(trial)
+            ht, rct = constraint_parts(trial)
             th_t, ph_t = theta_of(ht, rct), phi_of(trial, mu)
             ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
                                      theta_min, filt)
@@ -451,7 +490,7 @@ def _soc(lq: LqSolver, pb: LqProblem, ht: np.ndarray, rct: np.ndarray, h: np.nda
         a_soc = min(bx.max_step(x, dxr, tau), bv.max_step(v, step.dv, tau),
                     _max_pos_step(s, ds, tau))
         trial = _Point(x + a_soc * dxr, v + a_soc * step.dv, s + a_soc * ds)
-        ht2, rct2, _ = parts(trial)
+        ht2, rct2 = parts(trial)
         th_t, ph_t = theta_of(ht2, rct2), phi_of(trial, mu)
         ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
                                  theta_min, filt)

@@ -1,0 +1,200 @@
+"""The ``riccati`` method: paper eq. (14) stage by stage, solved by our own interior-point
+method whose Newton step eliminates the commands.
+
+The problem is the FATROP method's (:mod:`fieldplan.solvers.fatrop`: the same scaled
+states and commands, held force, exact RK4 or Euler steps, collision rows, disc goals,
+bounds and start). What differs is the solver. FATROP factors each stage's dense
+``(A + nx)``-square block; the commands, though, enter the dynamics only through the
+``M D`` force components and have a diagonal Hessian, so a Riccati recursion can eliminate
+them through ``M D``-square matrices (:mod:`fieldplan.solvers.riccati_lq`, compiled in
+:mod:`fieldplan.solvers.riccati_lq_c`). Around it, IPOPT's algorithm
+(:mod:`fieldplan.solvers.riccati_ipm`): primal-dual barrier, monotone barrier parameter,
+filter line search with second-order corrections, inertia correction.
+
+A solve that fails (a line search that finds no acceptable point, a step that cannot be
+computed) is retried with the FATROP method from the same start, and the plan says so;
+the iteration limit, the time limit and a stop are the user's, and are kept.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..initializers import InitialGuess
+from ..model import Model
+from ..progress import Progress
+from ..scenario import Scenario
+from .fast_ipopt import initial_point
+from .fast_nlp import build_fast_problem
+from .fatrop import MIN_TOL, MU_INIT, MU_WARM, Shape, StageLayout, parameters
+from .riccati_ipm import IpmOptions, IpmResult, LqSolver, NumpyStage, solve_ipm
+from .riccati_lq import solve_lq
+from .riccati_ocp import OcpData
+from .transcription import Transcription
+
+#: Statuses that end the solve as the user asked (kept, no fallback).
+KEPT = ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
+        "Maximum_Iterations_Exceeded")
+
+
+def ocp_data(tr: Transcription) -> OcpData:
+    """The scenario's values as the riccati method's problem data."""
+    s: Shape = tr.options["_fatrop_shape"]
+    p = parameters(tr.scenario, tr.model, tr.scaling)
+    return OcpData.from_parameters(p, s.n_knots, s.n_objects, s.dim, s.n_actuators,
+                                   s.disc_goals, s.integrator)
+
+
+def linear_solver(shape: Shape, log: Callable[[str], None] | None = None
+                  ) -> tuple[LqSolver, str]:
+    """The compiled recursion (compiled now if not cached), or the numpy one with the
+    reason, where no C compiler builds it."""
+    from .riccati_lq_c import CompiledLq, riccati_library
+
+    try:
+        lib = riccati_library(log)
+    except RuntimeError as exc:
+        return solve_lq, f"numpy ({exc})"
+    cols = np.arange(0, shape.nx, 2)  # the positions: commands meet states only there
+    return CompiledLq(lib.path, 2 * shape.dim, cols), "compiled"
+
+
+def stage_evaluator(o: OcpData) -> tuple[Any, str]:
+    """The evaluator of the stage quantities and what it is."""
+    return NumpyStage(o), "numpy"
+
+
+def build_riccati(scenario: Scenario, model: Model) -> Transcription:
+    """The riccati method's transcription: the fast method's
+    :class:`~fieldplan.solvers.transcription.Transcription` (same scaled variables,
+    bounds, checks and unpacking) with this method's solve bound to it."""
+    if scenario.plan.hold != "force":
+        raise ValueError("the riccati method holds the force over each step (hold = 'force')")
+    t0 = time.perf_counter()
+    tr = build_fast_problem(scenario, model)
+    tr.method = "riccati"
+    tr.options["solver_name"] = "riccati"
+    tr.options["_fatrop_shape"] = Shape.of(scenario, model)
+    tr.build_time += time.perf_counter() - t0 - tr.build_time
+    tr.solve = lambda guess, progress=None, should_stop=None, deadline=None: solve_riccati(
+        tr, guess, progress, should_stop, deadline
+    )
+    return tr
+
+
+def _split(w: np.ndarray, s: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, nx)`` states and ``(N-1, A)`` commands of a stage-ordered vector."""
+    step = s.nx + s.n_actuators
+    n = s.n_knots
+    full = np.concatenate([w, np.zeros(s.n_actuators)]).reshape(n, step)
+    return full[:, : s.nx].copy(), full[:-1, s.nx:].copy()
+
+
+def _join(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.concatenate([np.hstack([x[:-1], v]).ravel(), x[-1]])
+
+
+def solve_riccati(
+    tr: Transcription,
+    guess: InitialGuess,
+    progress: Callable[[Any], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    deadline: float | None = None,
+) -> tuple[np.ndarray, str, int, dict[str, Any]]:
+    """Solve from the fast method's warm start; FATROP (then IPOPT) if the solve fails.
+
+    ``deadline`` (``time.monotonic``) bounds the solve (default: the scenario's
+    ``time_limit`` from now)."""
+    start = time.perf_counter()
+    scenario = tr.scenario
+    if deadline is None and scenario.plan.time_limit is not None:
+        deadline = time.monotonic() + scenario.plan.time_limit
+    shape: Shape = tr.options["_fatrop_shape"]
+    lay = StageLayout.of(shape)
+    extra: dict[str, Any] = {}
+
+    def log(msg: str) -> None:
+        if progress is not None:
+            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    lq, extra["linear_solver"] = linear_solver(shape, log)
+    o = ocp_data(tr)
+    stage, extra["stage_evaluator"] = stage_evaluator(o)
+    extra["setup_time"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    z0, from_plan = initial_point(tr, guess)
+    extra["warm_start_time"] = time.perf_counter() - t1
+    perm = lay.from_fast(tr)
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    x0, v0 = _split(z0[perm], shape)
+    xl, vl = _split(tr.lbx[perm], shape)
+    xu, vu = _split(tr.ubx[perm], shape)
+    warm = None
+    duals = guess.duals if from_plan else None
+    if duals is not None and duals.get("method") == "riccati":
+        warm = {"lam": np.asarray(duals["lam"]), "y": np.asarray(duals["y"])}
+        if warm["lam"].shape != (shape.n_knots - 1, shape.nx):
+            warm = None
+    extra["warm_duals"] = warm is not None
+    opts = IpmOptions(
+        tol=max(scenario.plan.tolerance, MIN_TOL),
+        max_iter=scenario.plan.max_iter,
+        mu_init=MU_WARM if from_plan else MU_INIT,
+        bound_push=1e-6 if from_plan else 1e-2,
+        bound_frac=1e-6 if from_plan else 1e-2,
+    )
+    ended = [""]
+
+    def callback(it: int, x: np.ndarray, v: np.ndarray, obj: float, viol: float) -> bool:
+        if progress is not None:
+            progress(Progress(it, obj, viol, time.perf_counter() - start))
+        if should_stop is not None and should_stop():
+            ended[0] = "User_Requested_Stop"
+            return True
+        if deadline is not None and time.monotonic() > deadline:
+            ended[0] = "Maximum_WallTime_Exceeded"
+            return True
+        return False
+
+    try:
+        res: IpmResult = solve_ipm(o, x0, v0, (xl, xu), (vl, vu), opts, lq=lq,
+                                   callback=callback, warm=warm, stage=stage)
+    except ValueError as exc:  # a problem this method does not take: FATROP's
+        res = IpmResult(x0, v0, "Not_Handled", 0, np.zeros(0), np.zeros(0))
+        extra["riccati_refused"] = str(exc)
+    status = ended[0] or res.status
+    iterations = res.iterations
+    extra["riccati_status"] = status
+    extra["riccati_time"] = dict(res.times)
+    info = res.info
+    if info:
+        extra["inertia_corrections"] = int(sum(d > 0 for d in info.get("delta_w", [])))
+        extra["second_order_corrections"] = int(info.get("soc", 0))
+    z = _join(res.x, res.v)[inverse]
+    if status == "Solve_Succeeded":
+        extra["_duals"] = {"method": "riccati", "lam": res.lam, "y": res.y}
+    if status not in KEPT:
+        from .fatrop import solve_fatrop
+        from .fatrop_direct import DIRECT_DRIVER
+
+        log(f"the riccati solver ended with {status} after {iterations} iterations; "
+            "solving with FATROP")
+        extra["fallback"] = f"riccati ended with {status}: FATROP"
+        z, status, it2, fx = solve_fatrop(tr, guess, progress, should_stop, deadline,
+                                          DIRECT_DRIVER)
+        iterations += it2
+        extra.update({f"fatrop_{k}" if not k.startswith(("_", "fallback")) else k: v
+                      for k, v in fx.items()})
+        ipopt = tr.options.get("solver_name") == "fatrop+ipopt"  # FATROP failed too
+        tr.options["solver_name"] = "riccati+fatrop" + ("+ipopt" if ipopt else "")
+    return z, status, iterations, extra
+
+
+__all__ = ["build_riccati", "linear_solver", "ocp_data", "solve_riccati", "stage_evaluator"]
