@@ -1,0 +1,209 @@
+"""The compiled evaluation of the riccati method against the numpy reference
+(:mod:`fieldplan.solvers.riccati_ocp`) and against finite differences, and its fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fieldplan.notation import pair_indices
+from fieldplan.solvers import compiled
+from fieldplan.solvers import riccati_eval_c as rc
+from fieldplan.solvers import riccati_ocp as ocp
+
+#: Agreement with the reference, relative to the reference's largest entry.
+RTOL = 1e-12
+PITCH = 0.025
+
+
+def _problem(m: int, d: int, rk4: bool, goals: bool, k: int,
+             rng: np.random.Generator) -> ocp.OcpData:
+    grid = np.arange(8) * PITCH
+    xy = np.array([[a, b] for a in grid for b in grid])
+    coils = xy if d == 2 else np.column_stack([xy, np.zeros(len(xy))])
+    pairs = np.asarray(pair_indices(m), dtype=np.int64).reshape(-1, 2)
+    gi = np.arange(0, m, 2, dtype=np.int64) if goals else np.zeros(0, dtype=np.int64)
+    center = np.column_stack([rng.uniform(0, 7 * PITCH, (len(gi), 2)),
+                              np.full((len(gi), d - 2), 0.01)])
+    return ocp.OcpData(
+        n_objects=m, dim=d, n_knots=k + 1, coils=coils,
+        c=rng.uniform(1.8e-10, 2.3e-10, m), b=rng.uniform(0.015, 0.018, m),
+        me=rng.uniform(0.005, 0.007, m), h=0.01, s_p=PITCH, s_v=0.25, pairs=pairs,
+        dmin=rng.uniform(0.01, 0.014, len(pairs)), goals=gi, goal_center=center,
+        goal_tol=rng.uniform(0.005, 0.02, len(gi)), rk4=rk4)
+
+
+def _iterate(o: ocp.OcpData, k: int, rng: np.random.Generator
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m, d = o.n_objects, o.dim
+    xs = np.zeros((k, m, d, 2))
+    xs[:, :, :2, 0] = rng.uniform(0, 7 * PITCH, (k, m, 2)) / o.s_p
+    if d == 3:
+        xs[:, :, 2, 0] = rng.uniform(0.005, 0.02, (k, m)) / o.s_p
+    xs[..., 1] = rng.normal(size=(k, m, d))
+    v = rng.uniform(0, 1, (k, len(o.coils)))
+    return xs.reshape(k, o.nx), v, rng.normal(size=(k, o.nx))
+
+
+def _close(got: np.ndarray, ref: np.ndarray) -> None:
+    assert got.shape == ref.shape
+    scale = max(float(np.max(np.abs(ref))), 1e-300) if ref.size else 1.0
+    np.testing.assert_allclose(got, ref, rtol=0, atol=RTOL * scale)
+
+
+@pytest.fixture(scope="module")
+def lib_path(tmp_path_factory: pytest.TempPathFactory) -> object:
+    """The compiled library (skips where there is no C compiler)."""
+    if compiled.which_compiler("CC", "cc", "gcc") is None:
+        pytest.skip("no C compiler")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("FIELDPLAN_CACHE", str(tmp_path_factory.mktemp("cache")))
+    try:
+        yield rc.library_path()
+    finally:
+        mp.undo()
+
+
+CASES = [(m, d, rk4, goals) for m in (1, 5) for d in (2, 3) for rk4 in (True, False)
+         for goals in (False, True)]
+
+
+@pytest.mark.parametrize("m, d, rk4, goals", CASES)
+def test_matches_reference(lib_path: object, m: int, d: int, rk4: bool, goals: bool) -> None:
+    rng = np.random.default_rng(100 * m + 10 * d + 2 * rk4 + goals)
+    k = 9
+    o = _problem(m, d, rk4, goals, k, rng)
+    ev = rc.CompiledStage(o, lib_path)  # type: ignore[arg-type]
+    ref = rc.NumpyStage(o)
+    x, v, lam = _iterate(o, k, rng)
+    _close(ev.step(x, v), ocp.step(o, x, v))
+    f = ocp.field(o, x, v)
+    s, q = ocp.step_curvature(o, v, lam, f)
+    want = (ocp.step(o, x, v, f), ocp.step_jacobian(o, v, f), ocp.force_maps(o, f), s, q)
+    for got, w in zip(ev.derivatives(x, v, lam), want, strict=True):
+        _close(got, w)
+    for last in (True, False):
+        for n in (1, k):
+            xn = x[:n]
+            pr, pw = ev.path(xn, last), ocp.path_rows(o, xn, last)
+            _close(pr.value, pw.value)
+            _close(pr.jac, pw.jac)
+            _close(ev.path_values(xn, last), pw.value)
+            y, sig = rng.normal(size=pw.value.shape), rng.uniform(0, 2, pw.value.shape)
+            hw = (-ocp.path_curvature(o, y, last)
+                  + np.einsum("kri,kr,krj->kij", pw.jac, sig, pw.jac))
+            _close(ev.path_hessian(xn, y, sig, last), hw)
+            _close(ev.path_hessian(pr, y, sig, last), hw)
+            _close(ref.path_hessian(xn, y, sig, last), hw)
+            _close(ref.path_hessian(pw, y, sig, last), hw)
+
+
+def test_goal_rows_are_exercised(lib_path: object) -> None:
+    """The goal rows of the last knot have nonzero Jacobian and curvature (so the
+    comparisons above cover them), the others are the dummy 1.0."""
+    rng = np.random.default_rng(7)
+    o = _problem(5, 2, True, True, 4, rng)
+    ev = rc.CompiledStage(o, lib_path)  # type: ignore[arg-type]
+    x, _, _ = _iterate(o, 4, rng)
+    pr = ev.path(x, last=True)
+    p = len(o.pairs)
+    assert np.all(pr.value[:-1, p:] == 1.0)
+    assert np.all(pr.value[-1, p:] != 1.0)
+    assert np.all(np.abs(pr.jac[-1, p:]).sum(axis=1) > 0)
+    y = np.zeros_like(pr.value)
+    y[-1, p:] = 1.0
+    h = ev.path_hessian(x, y, np.zeros_like(y), last=True)
+    assert np.count_nonzero(h[-1]) == len(o.goals) * o.dim
+    assert np.count_nonzero(h[:-1]) == 0
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_derivatives_against_finite_differences(lib_path: object, d: int) -> None:
+    """``A = dPhi/dx``, ``Gam G = dPhi/dv``, ``S, Q`` = derivatives of ``A^T lam`` in
+    ``v`` and ``x``; the path Jacobian and curvature likewise (central differences)."""
+    rng = np.random.default_rng(3 + d)
+    k, eps = 3, 1e-6
+    o = _problem(3, d, True, True, k, rng)
+    ev = rc.CompiledStage(o, lib_path)  # type: ignore[arg-type]
+    x, v, lam = _iterate(o, k, rng)
+    phi, a_mat, g_mat, s_mat, q_mat = ev.derivatives(x, v, lam)
+    grad_x = lambda xx, vv: np.einsum("kij,ki->kj", ev.derivatives(xx, vv, lam)[1], lam)  # noqa: E731
+    for i in range(o.nx):
+        e = np.zeros_like(x)
+        e[:, i] = eps
+        fd = (ev.step(x + e, v) - ev.step(x - e, v)) / (2 * eps)
+        np.testing.assert_allclose(a_mat[:, :, i], fd, rtol=1e-6, atol=1e-7)
+        fq = (grad_x(x + e, v) - grad_x(x - e, v)) / (2 * eps)
+        np.testing.assert_allclose(q_mat[:, i, :], fq, rtol=1e-5, atol=1e-6)
+    gam = o.gam()
+    for j in range(v.shape[1]):
+        e = np.zeros_like(v)
+        e[:, j] = eps
+        fd = (ev.step(x, v + e) - ev.step(x, v - e)) / (2 * eps)
+        np.testing.assert_allclose(np.einsum("if,kf->ki", gam, g_mat[:, :, j]), fd,
+                                   rtol=1e-6, atol=1e-9)
+        fs = (grad_x(x, v + e) - grad_x(x, v - e)) / (2 * eps)
+        np.testing.assert_allclose(s_mat[:, j, :], fs, rtol=1e-5, atol=1e-6)
+    pr = ev.path(x, last=True)
+    y = rng.normal(size=pr.value.shape)
+    for i in range(o.nx):
+        e = np.zeros_like(x)
+        e[:, i] = eps
+        fd = (ev.path_values(x + e, True) - ev.path_values(x - e, True)) / (2 * eps)
+        np.testing.assert_allclose(pr.jac[:, :, i], fd, rtol=1e-6, atol=1e-6)
+        fh = (np.einsum("kri,kr->ki", ev.path(x + e, True).jac, y)
+              - np.einsum("kri,kr->ki", ev.path(x - e, True).jac, y)) / (2 * eps)
+        h = -ev.path_hessian(pr, y, np.zeros_like(y), True)  # sum_r y_r Hess g_r
+        np.testing.assert_allclose(h[:, i, :], fh, rtol=1e-5, atol=1e-5)
+
+
+def test_results_are_new_arrays_and_shapes_checked(lib_path: object) -> None:
+    rng = np.random.default_rng(11)
+    o = _problem(3, 2, True, False, 4, rng)
+    ev = rc.CompiledStage(o, lib_path)  # type: ignore[arg-type]
+    x, v, lam = _iterate(o, 4, rng)
+    first = ev.derivatives(x, v, lam)
+    kept = [a.copy() for a in first]
+    ev.derivatives(x + 0.1, v * 0.5, lam)
+    for a, b in zip(first, kept, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="commands"):
+        ev.step(x, v[:, :-1])
+    with pytest.raises(ValueError, match="knots"):
+        ev.path(x[:, :-1], True)
+    with pytest.raises(ValueError, match="rows"):
+        ev.path_hessian(x, np.zeros((4, 1)), np.zeros((4, 1)), True)
+
+
+def test_stage_evaluator_compiled(lib_path: object, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(lib_path).rsplit("/kernels/", 1)[0])
+    o = _problem(2, 2, True, False, 3, np.random.default_rng(1))
+    ev, note = rc.stage_evaluator(o)
+    assert isinstance(ev, rc.CompiledStage)
+    assert note == ""
+
+
+def test_fallback_without_compiler(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(compiled, "which_compiler", lambda *names: None)
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    rng = np.random.default_rng(2)
+    o = _problem(3, 2, True, True, 5, rng)
+    ev, note = rc.stage_evaluator(o)
+    assert isinstance(ev, rc.NumpyStage)
+    assert "numpy" in note and "no C compiler" in note and "\n" not in note
+    assert not list((tmp_path / "kernels").glob("*.so"))
+    x, v, lam = _iterate(o, 5, rng)
+    np.testing.assert_array_equal(ev.step(x, v), ocp.step(o, x, v))
+    assert len(ev.derivatives(x, v, lam)) == 5
+    np.testing.assert_array_equal(ev.path_values(x, True), ocp.path_rows(o, x, True).value)
+
+
+def test_fallback_when_compiling_fails(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CC", "false")  # a "compiler" that fails
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    if compiled.which_compiler("CC", "cc", "gcc") is None:
+        pytest.skip("no `false` program")
+    o = _problem(2, 2, False, False, 3, np.random.default_rng(4))
+    ev, note = rc.stage_evaluator(o)
+    assert isinstance(ev, rc.NumpyStage)
+    assert "compiling failed" in note
