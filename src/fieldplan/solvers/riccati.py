@@ -32,7 +32,7 @@ from ..scenario import Scenario
 from .fast_ipopt import initial_point
 from .fast_nlp import build_fast_problem
 from .fatrop import MIN_TOL, MU_INIT, MU_WARM, Shape, StageLayout, parameters
-from .riccati_ipm import IpmOptions, IpmResult, LqSolver, NumpyStage, solve_ipm
+from .riccati_ipm import IpmOptions, IpmResult, LqSolver, solve_ipm
 from .riccati_lq import solve_lq
 from .riccati_ocp import OcpData
 from .transcription import Transcription
@@ -64,9 +64,16 @@ def linear_solver(shape: Shape, log: Callable[[str], None] | None = None
     return CompiledLq(lib.path, 2 * shape.dim, cols), "compiled"
 
 
-def stage_evaluator(o: OcpData) -> tuple[Any, str]:
-    """The evaluator of the stage quantities and what it is."""
-    return NumpyStage(o), "numpy"
+def stage_evaluator(o: OcpData, log: Callable[[str], None] | None = None
+                    ) -> tuple[Any, str]:
+    """The compiled evaluator of the stage quantities (:mod:`.riccati_eval_c`), or numpy's
+    where nothing compiles, and what it is."""
+    from .riccati_eval_c import stage_evaluator as compiled_stage
+
+    ev, note = compiled_stage(o, log)
+    if note and log is not None:
+        log(note)
+    return ev, note or "compiled"
 
 
 def build_riccati(scenario: Scenario, model: Model) -> Transcription:
@@ -125,7 +132,7 @@ def solve_riccati(
     t0 = time.perf_counter()
     lq, extra["linear_solver"] = linear_solver(shape, log)
     o = ocp_data(tr)
-    stage, extra["stage_evaluator"] = stage_evaluator(o)
+    stage, extra["stage_evaluator"] = stage_evaluator(o, log)
     extra["setup_time"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     z0, from_plan = initial_point(tr, guess)

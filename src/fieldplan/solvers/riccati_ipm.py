@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import riccati_ocp as ocp
+from .riccati_eval_c import NumpyStage
 from .riccati_lq import InertiaError, LqProblem, LqStep, solve_lq
 
 
@@ -60,7 +61,9 @@ class IpmOptions:
     delta_w_min: float = 1e-20
     delta_w_max: float = 1e40
     max_soc: int = 4
-    y_init: str = "zero"
+    y_init: str = "z"
+    delta_skip_zero: bool = False
+    delta_decrease: float = 1 / 3
     z_init: float = 0.0
 
 
@@ -92,41 +95,6 @@ class IpmResult:
     y: np.ndarray
     times: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
-
-
-class NumpyStage:
-    """The stage quantities the solver needs, by the numpy reference
-    (:mod:`fieldplan.solvers.riccati_ocp`); the compiled evaluator has the same methods."""
-
-    def __init__(self, o: ocp.OcpData) -> None:
-        self.o = o
-
-    def step(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``Phi(x_k, v_k)``, ``(K, nx)``."""
-        return ocp.step(self.o, x, v)
-
-    def derivatives(self, x: np.ndarray, v: np.ndarray, lam: np.ndarray
-                    ) -> tuple[np.ndarray, ...]:
-        """``(Phi, d Phi / dx, G, S, Q)`` of every stage (:mod:`.riccati_ocp`)."""
-        f = ocp.field(self.o, x, v)
-        s_, q_ = ocp.step_curvature(self.o, v, lam, f)
-        return (ocp.step(self.o, x, v, f), ocp.step_jacobian(self.o, v, f),
-                ocp.force_maps(self.o, f), s_, q_)
-
-    def path(self, x: np.ndarray, last: bool) -> ocp.PathRows:
-        """The inequality rows and their Jacobians at knots ``x``."""
-        return ocp.path_rows(self.o, x, last)
-
-    def path_values(self, x: np.ndarray, last: bool) -> np.ndarray:
-        """The inequality rows' values."""
-        return ocp.path_rows(self.o, x, last).value
-
-    def path_hessian(self, x: np.ndarray, y: np.ndarray, sig: np.ndarray,
-                     last: bool) -> np.ndarray:
-        """``-sum_i y_i Hess g_i + J^T diag(sig) J`` at each knot, ``(n, nx, nx)``."""
-        jac = ocp.path_rows(self.o, x, last).jac
-        return (-ocp.path_curvature(self.o, y, last)
-                + np.einsum("kri,kr,krj->kij", jac, sig, jac))
 
 
 #: ``lq(problem) -> step`` (raises InertiaError): the Newton system's solver.
@@ -233,7 +201,7 @@ def solve_ipm(
     ev = NumpyStage(o) if stage is None else stage
 
     def rows(xk: np.ndarray) -> ocp.PathRows:
-        return ev.path(xk[1:], last=True)
+        return ev.path(xk[1:], True)
 
     t0 = time.perf_counter()
     pr = rows(x)
@@ -257,7 +225,7 @@ def solve_ipm(
 
     def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray]:
         h = ev.step(pt.x[:-1], pt.v) - pt.x[1:]
-        return h, ev.path_values(pt.x[1:], last=True) - pt.s
+        return h, ev.path_values(pt.x[1:], True) - pt.s
 
     def theta_of(h: np.ndarray, rc: np.ndarray) -> float:
         return float(np.sum(np.abs(h)) + np.sum(np.abs(rc)))
@@ -337,7 +305,7 @@ def solve_ipm(
         te = time.perf_counter()
         Q = np.zeros((n, nx, nx))
         Q[:-1] += Qd
-        Q[1:] += ev.path_hessian(x[1:], y, sig_s, last=True)
+        Q[1:] += ev.path_hessian(pr, y, sig_s, True)
         times["evaluation"] += time.perf_counter() - te
         q = np.zeros((n, nx))
         q[1:] -= np.einsum("kri,kr->ki", J, mu / s - sig_s * rc)
@@ -345,8 +313,12 @@ def solve_ipm(
         r = 2 * v - np.where(bv.has_lo, mu / gvl, 0.0) + np.where(bv.has_hi, mu / gvu, 0.0)
         tl = time.perf_counter()
         delta = 0.0
+        if opt.delta_skip_zero and info["delta_w"] and info["delta_w"][-1] > 0:
+            delta = max(opt.delta_w_min, delta_last * opt.delta_decrease)  # needed last time
         step = None
+        n_lq = 0
         while step is None:
+            n_lq += 1
             diag = np.where(free_x, sx + delta, 0.0)
             Qk = Q + diag[:, :, None] * np.eye(nx)[None]
             pb = LqProblem(Qk, q, S, 2.0 + sv + delta, r, A, G, h, gam, fixed_last,
@@ -368,6 +340,7 @@ def solve_ipm(
         if delta > 0:
             delta_last = delta
         info["delta_w"].append(delta)
+        info["lq_calls"] = info.get("lq_calls", 0) + n_lq
         dx, dv = step.dx, step.dv
         dxr = np.where(free_x, dx, 0.0)
         ds = np.einsum("kri,ki->kr", J, dxr[1:]) + rc
