@@ -5,6 +5,20 @@
  * The step's Jacobian A_k is block diagonal (blocks of bs states); the command-state
  * curvature S_k (na x nx) is nonzero only in the ns columns scol; Gam (nx x nf) has at
  * most two nonzeros a column.  Notation and formulas: riccati_lq.py.
+ *
+ * The recursion is the reference's, rewritten in the coordinates of L (L L^T = Y =
+ * G R^-1 G^T) so that no inverse is formed twice and every product is one of a few shapes.
+ * With Z = I + Mw = V^-T D^-1 V^-1 (V^T = C^-1, D = I from Z's Cholesky factor C when Z is
+ * positive definite; V = Z's eigenvectors, D = 1 / its eigenvalues otherwise), so that
+ * Z^-1 = V D V^T, and Ot = L^-1 Om = L^-1 X + L^T E, Oc = V^T Ot:
+ *
+ *   Y^-1 - Xi = L^-T Z^-1 L^-1,   Y - Y Xi Y = L Z^-1 L^T,   I - Xi Y = L^-T Z^-1 L^T,
+ *   S^T R^-1 S + X^T E + E^T X + E^T Y E - Om^T Xi Om
+ *     = (S^T R^-1 S - (L^-1 X)^T (L^-1 X)) + Oc^T D Oc,
+ *   Psi += Bc^T D Bc,   Pi_k = A^T Pi - Oc^T D Bc,   Bc = V^T L^T Gam^T Pi,
+ *
+ * and Xi = L^-T (I - Z^-1) L^-1 is applied, never formed.  The first term lives on the ns
+ * position columns only.  Symmetric products are computed in their lower triangle.
  */
 #include <math.h>
 #include <stdlib.h>
@@ -12,41 +26,81 @@
 
 #define IDX(i, j, ld) ((size_t)(i) * (size_t)(ld) + (size_t)(j))
 
-/* C = alpha A B + beta C, A (m x k), B (k x n), all row-major with their widths */
-static void mm(int m, int n, int k, double alpha, const double *restrict A, int lda,
-               const double *restrict B, int ldb, double beta, double *restrict C, int ldc) {
-  for (int i = 0; i < m; i++) {
-    double *ci = C + IDX(i, 0, ldc);
-    if (beta == 0.0) memset(ci, 0, sizeof(double) * (size_t)n);
-    else if (beta != 1.0) for (int j = 0; j < n; j++) ci[j] *= beta;
-    for (int l = 0; l < k; l++) {
-      double a = alpha * A[IDX(i, l, lda)];
-      if (a == 0.0) continue;
-      const double *bl = B + IDX(l, 0, ldb);
-      for (int j = 0; j < n; j++) ci[j] += a * bl[j];
-    }
-  }
+/* four doubles (GCC and Clang vector extension; loads and stores need no alignment) */
+typedef double v4d __attribute__((vector_size(32)));
+static inline v4d LOAD(const double *p) {
+  v4d v;
+  memcpy(&v, p, sizeof v);
+  return v;
 }
+static inline void STORE(double *p, v4d v) { memcpy(p, &v, sizeof v); }
 
-/* C = alpha A^T B + beta C, A (k x m), B (k x n) */
-static void mtm(int m, int n, int k, double alpha, const double *restrict A, int lda,
-                const double *restrict B, int ldb, double beta, double *restrict C, int ldc) {
-  for (int i = 0; i < m; i++) {
-    double *ci = C + IDX(i, 0, ldc);
-    if (beta == 0.0) memset(ci, 0, sizeof(double) * (size_t)n);
-    else if (beta != 1.0) for (int j = 0; j < n; j++) ci[j] *= beta;
-  }
-  for (int l = 0; l < k; l++) {
-    const double *al = A + IDX(l, 0, lda), *bl = B + IDX(l, 0, ldb);
-    for (int i = 0; i < m; i++) {
-      double a = alpha * al[i];
-      if (a == 0.0) continue;
+#define OP_A_LOWER 1 /* op(A) is lower triangular (its other entries are zero) */
+#define OP_A_UPPER 2 /* op(A) is upper triangular */
+#define C_LOWER 4    /* only C's lower triangle is wanted (the rest may be left wrong) */
+
+/* C = beta C + alpha op(A) B: op(A) (m x k) with op(A)(i, l) = A[i sai + l sal] (so
+   sai = lda, sal = 1 for A, sai = 1, sal = lda for A^T), B (k x n) and C row-major.
+   Blocks of 4 x 8 of C are kept in registers; beta == 0 does not read C. */
+static void gemm(int m, int n, int k, double alpha, const double *restrict A, int sai, int sal,
+                 const double *restrict B, int ldb, double beta, double *restrict C, int ldc,
+                 int flags) {
+  for (int i0 = 0; i0 < m; i0 += 4) {
+    int mr = m - i0 < 4 ? m - i0 : 4;
+    int l0 = 0, l1 = k;
+    if ((flags & OP_A_LOWER) && i0 + mr < k) l1 = i0 + mr;
+    if (flags & OP_A_UPPER) l0 = i0 < k ? i0 : k;
+    int jend = n;
+    if ((flags & C_LOWER) && i0 + mr < n) jend = i0 + mr;
+    int j0 = 0;
+    if (mr == 4) {
+      const double *a0 = A + (size_t)i0 * sai, *a1 = a0 + sai, *a2 = a1 + sai, *a3 = a2 + sai;
+      for (; j0 + 8 <= n && j0 < jend; j0 += 8) {
+        v4d c0a = {0}, c0b = {0}, c1a = {0}, c1b = {0}, c2a = {0}, c2b = {0}, c3a = {0},
+            c3b = {0};
+        for (int l = l0; l < l1; l++) {
+          const double *b = B + IDX(l, j0, ldb);
+          v4d ba = LOAD(b), bb = LOAD(b + 4);
+          size_t o = (size_t)l * sal;
+          double x0 = a0[o], x1 = a1[o], x2 = a2[o], x3 = a3[o];
+          c0a += x0 * ba; c0b += x0 * bb;
+          c1a += x1 * ba; c1b += x1 * bb;
+          c2a += x2 * ba; c2b += x2 * bb;
+          c3a += x3 * ba; c3b += x3 * bb;
+        }
+        double *d0 = C + IDX(i0, j0, ldc), *d1 = d0 + ldc, *d2 = d1 + ldc, *d3 = d2 + ldc;
+        if (beta == 0.0) {
+          STORE(d0, alpha * c0a); STORE(d0 + 4, alpha * c0b);
+          STORE(d1, alpha * c1a); STORE(d1 + 4, alpha * c1b);
+          STORE(d2, alpha * c2a); STORE(d2 + 4, alpha * c2b);
+          STORE(d3, alpha * c3a); STORE(d3 + 4, alpha * c3b);
+        } else {
+          STORE(d0, beta * LOAD(d0) + alpha * c0a); STORE(d0 + 4, beta * LOAD(d0 + 4) + alpha * c0b);
+          STORE(d1, beta * LOAD(d1) + alpha * c1a); STORE(d1 + 4, beta * LOAD(d1 + 4) + alpha * c1b);
+          STORE(d2, beta * LOAD(d2) + alpha * c2a); STORE(d2 + 4, beta * LOAD(d2 + 4) + alpha * c2b);
+          STORE(d3, beta * LOAD(d3) + alpha * c3a); STORE(d3 + 4, beta * LOAD(d3 + 4) + alpha * c3b);
+        }
+      }
+    }
+    for (int ii = 0; ii < mr; ii++) {
+      int i = i0 + ii;
+      int je = (flags & C_LOWER) ? (i + 1 < n ? i + 1 : n) : n;
+      const double *ai = A + (size_t)i * sai;
       double *ci = C + IDX(i, 0, ldc);
-      for (int j = 0; j < n; j++) ci[j] += a * bl[j];
+      for (int j = j0; j < je; j++) {
+        double s = 0.0;
+        for (int l = l0; l < l1; l++) s += ai[(size_t)l * sal] * B[IDX(l, j, ldb)];
+        ci[j] = beta == 0.0 ? alpha * s : beta * ci[j] + alpha * s;
+      }
     }
   }
 }
 
+/* copy the lower triangle of an n x n matrix onto its upper one */
+static void mirror(int n, double *a, int lda) {
+  for (int i = 0; i < n; i++)
+    for (int j = i + 1; j < n; j++) a[IDX(i, j, lda)] = a[IDX(j, i, lda)];
+}
 /* lower Cholesky factor of a symmetric n x n matrix in place (upper part zeroed); 0: ok */
 static int chol(int n, double *a) {
   for (int j = 0; j < n; j++) {
@@ -133,7 +187,7 @@ static int sym_inverse(int n, double *a, double *inv, double *tmp) {
     }
     if (dmin < 1e-12 * (dmax > 1.0 ? dmax : 1.0)) return -1;
     tri_inv(n, c, ci);
-    mtm(n, n, n, 1.0, ci, n, ci, n, 0.0, inv, n);  /* L^-T L^-1 */
+    gemm(n, n, n, 1.0, ci, 1, n, ci, n, 0.0, inv, n, 0);  /* L^-T L^-1 */
     return 0;
   }
   double *ev = tmp + 2 * (size_t)n * n, *v = c;
@@ -154,14 +208,6 @@ static int sym_inverse(int n, double *a, double *inv, double *tmp) {
   return neg;
 }
 
-static void symmetrize(int n, double *a) {
-  for (int i = 0; i < n; i++)
-    for (int j = i + 1; j < n; j++) {
-      double m = 0.5 * (a[IDX(i, j, n)] + a[IDX(j, i, n)]);
-      a[IDX(i, j, n)] = m;
-      a[IDX(j, i, n)] = m;
-    }
-}
 
 /* out (nx x m) = A_k^T X (X nx x m), A block diagonal with blocks of bs */
 static void at_x(int nx, int bs, int m, const double *A, const double *X, int ldx,
@@ -194,8 +240,21 @@ static void x_a(int nx, int bs, int m, const double *X, int ldx, const double *A
   }
 }
 
+
+/* y = op(T) x for an n x n matrix T (op(T)(i, l) = T[i si + l sl]); tri: 0 full, 1 op(T)
+   lower triangular, 2 upper */
+static void trmv(int n, const double *T, int si, int sl, int tri, const double *x, double *y) {
+  for (int i = 0; i < n; i++) {
+    double s = 0.0;
+    int l0 = tri == 2 ? i : 0, l1 = tri == 1 ? i + 1 : n;
+    for (int l = l0; l < l1; l++) s += T[(size_t)i * si + (size_t)l * sl] * x[l];
+    y[i] = s;
+  }
+}
+
 /* Return codes: 0 solved; 1 wrong inertia; 2 singular; 3 G R^-1 G^T not positive
-   definite; 4 out of memory.  n_neg_out: negative eigenvalues of the stages and of Psi. */
+   definite; 4 out of memory.  n_neg_out: negative eigenvalues of the stages and of Psi
+   (the stages' count stops once it exceeds nfx: Psi cannot make up for more). */
 int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int *scol,
                const double *Q, const double *q, const double *S, const double *R,
                const double *r, const double *A, const double *G, const double *c,
@@ -217,37 +276,47 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       }
   }
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
-  size_t per = nxx + nx + (size_t)nx * nfx + nfn + nf + nff + na;  /* stored per stage */
-  size_t tmp_n = 8 * nxx + 8 * nfn + 12 * nff + 4 * (size_t)nf * na + 4 * (size_t)nx * nfx
-                 + 8 * (size_t)nfx * nfx + 4 * (size_t)ns * ns + 16 * (size_t)(nx + na + nf)
-                 + 64;
-  double *mem = malloc(sizeof(double) * (per * (size_t)(K + 1) + tmp_n));
+  size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
+  size_t nas = (size_t)na * ns;
+  /* stored: P, p, Pi for knots 0 .. K; E, e, rinv, L^-1, V^T, D, V^T's shape for stages */
+  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1;
+  size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
+                 + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
+                 + 2 * (size_t)ns + 64;
+  double *mem = malloc(sizeof(double) * (per_knot * (size_t)(K + 1) + per_stage * (size_t)K
+                                         + tmp_n));
   if (!mem) return 4;
   double *Ps = mem, *ps = Ps + nxx * (K + 1), *Pis = ps + (size_t)nx * (K + 1);
-  double *Es = Pis + (size_t)nx * nfx * (K + 1), *es = Es + nfn * K, *Xis = es + (size_t)nf * K;
-  double *rinvs = Xis + nff * K;
-  double *t = rinvs + (size_t)na * K;
-  double *PG = t; t += nfn;             /* P Gam (nx x nf) */
+  double *Es = Pis + nxf * (K + 1), *es = Es + nfn * K, *rinvs = es + (size_t)nf * K;
+  double *Lis = rinvs + (size_t)na * K, *Vts = Lis + nff * K, *Ds = Vts + nff * K;
+  double *vlow = Ds + (size_t)nf * K; /* 1: V^T lower triangular (Z positive definite) */
+  double *t = vlow + K;
+  double *PG = t; t += nfn;  /* P Gam (nx x nf) */
+  double *PGt = t; t += nfn; /* its transpose */
+  double *Ot = t; t += nfn;  /* L^-1 Om (nf x nx) */
+  double *Oc = t; t += nfn;  /* V^T Ot */
+  double *DOc = t; t += nfn; /* D Oc */
   double *W = t; t += nff;
   double *Y = t; t += nff;
   double *L = t; t += nff;
-  double *Li = t; t += nff;
-  double *Mw = t; t += nff;
-  double *Zi = t; t += nff;
   double *B1 = t; t += nff;
-  double *YXY = t; t += nff;
-  double *tmps = t; t += 3 * nff + 8;
-  double *GR = t; t += (size_t)nf * na;
-  double *X = t; t += nfn;               /* G R^-1 S (nf x nx) */
-  double *YE = t; t += nfn;
-  double *Om = t; t += nfn;
-  double *XiOm = t; t += nfn;
-  double *PA = t; t += nfn;              /* scratch nf x nx */
-  double *Hx = t; t += nxx;
-  double *APA = t; t += nxx;
+  double *Mw = t; t += nff;
+  double *Zc = t; t += nff;
+  double *Zv = t; t += nff;
+  double *Gt = t; t += (size_t)nf * na; /* G^T (na x nf) */
+  double *GR = t; t += (size_t)nf * na; /* G R^-1 */
+  double *Sc = t; t += nas;             /* S's position columns (na x ns) */
+  double *SR = t; t += nas;             /* R^-1 Sc */
+  double *X = t; t += nfs;              /* G R^-1 Sc (nf x ns) */
+  double *Xt = t; t += nfs;             /* L^-1 X */
+  double *Hs = t; t += (size_t)ns * ns;
+  double *HO = t; t += nxx;
   double *PAf = t; t += nxx;
-  double *gPi = t; t += (size_t)nf * nfx;
-  double *T3 = t; t += (size_t)nf * nfx;
+  double *APA = t; t += nxx;
+  double *gPi = t; t += nfp;
+  double *Bt = t; t += nfp;
+  double *Bc = t; t += nfp;
+  double *DBc = t; t += nfp;
   double *Psi = t; t += (size_t)nfx * nfx;
   double *Psii = t; t += (size_t)nfx * nfx;
   double *ptmp = t; t += 4 * (size_t)nfx * nfx + nfx + 8;
@@ -255,12 +324,14 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *vx2 = t; t += nx;
   double *vf = t; t += nf;
   double *vf2 = t; t += nf;
+  double *vf3 = t; t += nf;
+  double *ev = t; t += nf;
   double *va = t; t += na;
-  double *va2 = t; t += na;
+  double *vs = t; t += ns;
   double *nu0 = t; t += nfx + 1;
-  int n_neg = 0, ret = 0;
+  int n_neg = 0, ret = 0, psi_neg = 0;
   /* terminal cost-to-go: the held components' curvature moved into the gradient */
-  double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + (size_t)nx * nfx * K;
+  double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + nxf * K;
   memcpy(P, Q + nxx * K, sizeof(double) * nxx);
   memcpy(p0, q + (size_t)nx * K, sizeof(double) * nx);
   for (int i = 0; i < nx; i++)
@@ -270,22 +341,24 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       P[IDX(i, fidx[j], nx)] = 0.0;
       P[IDX(fidx[j], i, nx)] = 0.0;
     }
-  memset(Pi, 0, sizeof(double) * (size_t)nx * nfx);
+  memset(Pi, 0, sizeof(double) * nxf);
   for (int j = 0; j < nfx; j++) Pi[IDX(fidx[j], j, nfx)] = 1.0;
   memset(Psi, 0, sizeof(double) * (size_t)nfx * nfx);
   for (int k = K - 1; k >= 0; k--) {
     const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k, *Sk = S + (size_t)na * nx * k;
     const double *ck = c + (size_t)nx * k, *rk = r + (size_t)na * k;
     double *Pn = Ps + nxx * (k + 1), *pn = ps + (size_t)nx * (k + 1);
-    double *Pin = Pis + (size_t)nx * nfx * (k + 1);
-    double *rinv = rinvs + (size_t)na * k;
+    double *Pin = Pis + nxf * (k + 1);
+    double *rinv = rinvs + (size_t)na * k, *Ek = Es + nfn * k, *ek = es + (size_t)nf * k;
+    double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
     for (int a = 0; a < na; a++) rinv[a] = 1.0 / R[IDX(k, a, na)];
-    /* PG = P Gam; W = Gam^T P Gam */
+    /* PG = P Gam; W = Gam^T P Gam; E = Gam^T P A = PG^T A (nf x nx) */
     for (int i = 0; i < nx; i++)
       for (int f = 0; f < nf; f++) {
         double s = 0.0;
         for (int m = 0; m < gcnt[f]; m++) s += Pn[IDX(i, grow[2 * f + m], nx)] * gval[2 * f + m];
         PG[IDX(i, f, nf)] = s;
+        PGt[IDX(f, i, nx)] = s;
       }
     for (int f = 0; f < nf; f++)
       for (int g = 0; g < nf; g++) {
@@ -293,11 +366,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * PG[IDX(grow[2 * f + m], g, nf)];
         W[IDX(f, g, nf)] = s;
       }
-    /* E = Gam^T P A = PG^T A  (nf x nx) */
-    double *Ek = Es + nfn * k, *ek = es + (size_t)nf * k;
-    for (int f = 0; f < nf; f++)
-      for (int i = 0; i < nx; i++) PA[IDX(f, i, nx)] = PG[IDX(i, f, nf)];
-    x_a(nx, bs, nf, PA, nx, Ak, Ek, nx);
+    x_a(nx, bs, nf, PGt, nx, Ak, Ek, nx);
     /* pc = P c + p;  e = Gam^T pc */
     for (int i = 0; i < nx; i++) {
       double s = pn[i];
@@ -310,134 +379,150 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
       ek[f] = s;
     }
-    /* GR = G R^-1, Y = GR G^T, X = GR S (only S's columns scol) */
-    for (int f = 0; f < nf; f++)
-      for (int a = 0; a < na; a++) GR[IDX(f, a, na)] = Gk[IDX(f, a, na)] * rinv[a];
-    for (int f = 0; f < nf; f++)
-      for (int g = 0; g <= f; g++) {
-        double s = 0.0;
-        const double *x1 = GR + IDX(f, 0, na), *x2 = Gk + IDX(g, 0, na);
-        for (int a = 0; a < na; a++) s += x1[a] * x2[a];
-        Y[IDX(f, g, nf)] = s;
-        Y[IDX(g, f, nf)] = s;
-      }
-    memset(X, 0, sizeof(double) * nfn);
+    /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
     for (int f = 0; f < nf; f++)
       for (int a = 0; a < na; a++) {
-        double g = GR[IDX(f, a, na)];
-        const double *sa = Sk + IDX(a, 0, nx);
-        for (int j = 0; j < ns; j++) X[IDX(f, scol[j], nx)] += g * sa[scol[j]];
+        double g = Gk[IDX(f, a, na)];
+        GR[IDX(f, a, na)] = g * rinv[a];
+        Gt[IDX(a, f, nf)] = g;
       }
-    /* L L^T = Y; Mw = L^T W L; Z = I + Mw; Xi = L^-T Mw Z^-1 L^-1 */
+    for (int a = 0; a < na; a++) {
+      const double *sa = Sk + IDX(a, 0, nx);
+      for (int j = 0; j < ns; j++) {
+        double s = sa[scol[j]];
+        Sc[IDX(a, j, ns)] = s;
+        SR[IDX(a, j, ns)] = s * rinv[a];
+      }
+    }
+    gemm(nf, nf, na, 1.0, GR, na, 1, Gt, nf, 0.0, Y, nf, C_LOWER);
+    mirror(nf, Y, nf);
+    gemm(nf, ns, na, 1.0, GR, na, 1, Sc, ns, 0.0, X, ns, 0);
+    /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     memcpy(L, Y, sizeof(double) * nff);
     if (chol(nf, L)) { ret = 3; goto done; }
     tri_inv(nf, L, Li);
-    mm(nf, nf, nf, 1.0, W, nf, L, nf, 0.0, B1, nf);
-    mtm(nf, nf, nf, 1.0, L, nf, B1, nf, 0.0, Mw, nf);
-    symmetrize(nf, Mw);
-    memcpy(B1, Mw, sizeof(double) * nff);
-    for (int f = 0; f < nf; f++) B1[IDX(f, f, nf)] += 1.0;
-    int neg = sym_inverse(nf, B1, Zi, tmps);
-    if (neg < 0) { ret = 2; goto done; }
-    n_neg += neg;
-    double *Xik = Xis + nff * k;
-    mm(nf, nf, nf, 1.0, Mw, nf, Zi, nf, 0.0, B1, nf);
-    mm(nf, nf, nf, 1.0, B1, nf, Li, nf, 0.0, Zi, nf);
-    mtm(nf, nf, nf, 1.0, Li, nf, Zi, nf, 0.0, Xik, nf);
-    symmetrize(nf, Xik);
-    /* Om = X + Y E; om = GR r + Y e */
-    mm(nf, nx, nf, 1.0, Y, nf, Ek, nx, 0.0, YE, nx);
-    for (size_t i = 0; i < nfn; i++) Om[i] = X[i] + YE[i];
-    for (int f = 0; f < nf; f++) {
-      double s = 0.0, s2 = 0.0;
-      for (int a = 0; a < na; a++) s += GR[IDX(f, a, na)] * rk[a];
-      for (int g = 0; g < nf; g++) s2 += Y[IDX(f, g, nf)] * ek[g];
-      vf[f] = s;          /* GR r */
-      vf2[f] = s + s2;    /* om */
-    }
-    /* Hx = S^T R^-1 S + X^T E + E^T X + E^T Y E - Om^T Xi Om */
-    memset(Hx, 0, sizeof(double) * nxx);
-    for (int a = 0; a < na; a++) {
-      const double *sa = Sk + IDX(a, 0, nx);
-      for (int i = 0; i < ns; i++) {
-        double si = sa[scol[i]] * rinv[a];
-        if (si == 0.0) continue;
-        double *hi = Hx + IDX(scol[i], 0, nx);
-        for (int j = 0; j < ns; j++) hi[scol[j]] += si * sa[scol[j]];
+    gemm(nf, nf, nf, 1.0, W, nf, 1, L, nf, 0.0, B1, nf, 0);
+    gemm(nf, nf, nf, 1.0, L, 1, nf, B1, nf, 0.0, Mw, nf, OP_A_UPPER | C_LOWER);
+    mirror(nf, Mw, nf);
+    memcpy(Zc, Mw, sizeof(double) * nff);
+    for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
+    int neg = 0;
+    if (chol(nf, Zc) == 0) {
+      double dmin = INFINITY, dmax = 0.0;
+      for (int i = 0; i < nf; i++) {
+        double d = Zc[IDX(i, i, nf)] * Zc[IDX(i, i, nf)];
+        dmin = d < dmin ? d : dmin;
+        dmax = d > dmax ? d : dmax;
       }
+      if (dmin < 1e-12 * (dmax > 1.0 ? dmax : 1.0)) { ret = 2; goto done; }
+      tri_inv(nf, Zc, Vt);
+      for (int f = 0; f < nf; f++) D[f] = 1.0;
+      vlow[k] = 1.0;
+    } else {
+      memcpy(Zc, Mw, sizeof(double) * nff);
+      for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
+      jacobi(nf, Zc, ev, Zv);
+      double emax = 0.0;
+      for (int i = 0; i < nf; i++) emax = fabs(ev[i]) > emax ? fabs(ev[i]) : emax;
+      for (int i = 0; i < nf; i++) {
+        if (fabs(ev[i]) < 1e-12 * (emax > 1.0 ? emax : 1.0)) { ret = 2; goto done; }
+        neg += ev[i] < 0.0;
+        D[i] = 1.0 / ev[i];
+      }
+      for (int i = 0; i < nf; i++)
+        for (int j = 0; j < nf; j++) Vt[IDX(i, j, nf)] = Zv[IDX(j, i, nf)];
+      vlow[k] = 0.0;
     }
-    mtm(nx, nx, nf, 1.0, X, nx, Ek, nx, 0.0, APA, nx);  /* X^T E */
-    for (int i = 0; i < nx; i++)
-      for (int j = 0; j < nx; j++) Hx[IDX(i, j, nx)] += APA[IDX(i, j, nx)] + APA[IDX(j, i, nx)];
-    mtm(nx, nx, nf, 1.0, Ek, nx, YE, nx, 1.0, Hx, nx);
-    mm(nf, nx, nf, 1.0, Xik, nf, Om, nx, 0.0, XiOm, nx);
-    mtm(nx, nx, nf, -1.0, Om, nx, XiOm, nx, 1.0, Hx, nx);
-    /* P_k = Q_k + A^T P A - Hx */
+    n_neg += neg;
+    if (n_neg > nfx) { ret = 1; goto done; } /* Psi has only nfx eigenvalues */
+    int vflag = vlow[k] != 0.0 ? OP_A_LOWER : 0;
+    /* Xt = L^-1 X;  Hs = Sc^T R^-1 Sc - Xt^T Xt  (ns x ns, lower) */
+    gemm(nf, ns, nf, 1.0, Li, nf, 1, X, ns, 0.0, Xt, ns, OP_A_LOWER);
+    gemm(ns, ns, na, 1.0, Sc, 1, ns, SR, ns, 0.0, Hs, ns, C_LOWER);
+    gemm(ns, ns, nf, -1.0, Xt, 1, ns, Xt, ns, 1.0, Hs, ns, C_LOWER);
+    /* Ot = L^-1 (X + Y E) = Xt + L^T E;  Oc = V^T Ot;  HO = Oc^T D Oc (lower) */
+    gemm(nf, nx, nf, 1.0, L, 1, nf, Ek, nx, 0.0, Ot, nx, OP_A_UPPER);
+    for (int f = 0; f < nf; f++)
+      for (int j = 0; j < ns; j++) Ot[IDX(f, scol[j], nx)] += Xt[IDX(f, j, ns)];
+    gemm(nf, nx, nf, 1.0, Vt, nf, 1, Ot, nx, 0.0, Oc, nx, vflag);
+    for (int f = 0; f < nf; f++)
+      for (int i = 0; i < nx; i++) DOc[IDX(f, i, nx)] = D[f] * Oc[IDX(f, i, nx)];
+    gemm(nx, nx, nf, 1.0, Oc, 1, nx, DOc, nx, 0.0, HO, nx, C_LOWER);
+    /* P_k = Q_k + A^T P A - Hx (lower, then mirrored) */
     double *Pk = Ps + nxx * k, *pk = ps + (size_t)nx * k;
+    const double *Qk = Q + nxx * k;
     x_a(nx, bs, nx, Pn, nx, Ak, PAf, nx);
     at_x(nx, bs, nx, Ak, PAf, nx, APA, nx);
-    const double *Qk = Q + nxx * k;
-    for (size_t i = 0; i < nxx; i++) Pk[i] = Qk[i] + APA[i] - Hx[i];
-    symmetrize(nx, Pk);
-    /* hx = S^T R^-1 r + X^T e + E^T GR r + E^T Y e - Om^T Xi om;  p_k = q + A^T pc - hx */
-    for (int a = 0; a < na; a++) va[a] = rinv[a] * rk[a];
-    for (int i = 0; i < nx; i++) vx2[i] = 0.0;
-    for (int a = 0; a < na; a++) {
-      const double *sa = Sk + IDX(a, 0, nx);
-      for (int j = 0; j < ns; j++) vx2[scol[j]] += sa[scol[j]] * va[a];
-    }
-    for (int g = 0; g < nf; g++) {
+    for (int i = 0; i < nx; i++)
+      for (int j = 0; j <= i; j++)
+        Pk[IDX(i, j, nx)] = 0.5 * (Qk[IDX(i, j, nx)] + Qk[IDX(j, i, nx)])
+                            + 0.5 * (APA[IDX(i, j, nx)] + APA[IDX(j, i, nx)]) - HO[IDX(i, j, nx)];
+    for (int i = 0; i < ns; i++)
+      for (int j = 0; j <= i; j++) {
+        int a = scol[i], b = scol[j];
+        if (a < b) { int x = a; a = b; b = x; }
+        Pk[IDX(a, b, nx)] -= Hs[IDX(i, j, ns)];
+      }
+    mirror(nx, Pk, nx);
+    /* hx = Sc^T R^-1 r - Xt^T L^-1 gr + Oc^T D V^T L^-1 om  (gr = GR r, om = gr + Y e,
+       L^-1 om = L^-1 gr + L^T e);  p_k = q + A^T pc - hx */
+    for (int f = 0; f < nf; f++) {
       double s = 0.0;
-      for (int f = 0; f < nf; f++) s += Xik[IDX(g, f, nf)] * vf2[f];
-      va2[g] = s;  /* Xi om */
+      const double *gf = GR + IDX(f, 0, na);
+      for (int a = 0; a < na; a++) s += gf[a] * rk[a];
+      vf3[f] = s;
     }
-    for (int i = 0; i < nx; i++) {
-      double s = vx2[i];
-      for (int f = 0; f < nf; f++)
-        s += X[IDX(f, i, nx)] * ek[f] + Ek[IDX(f, i, nx)] * (vf2[f]) - Om[IDX(f, i, nx)] * va2[f];
-      vx2[i] = s;  /* hx  (E^T (GR r + Y e) = E^T om) */
+    trmv(nf, Li, nf, 1, 1, vf3, vf);  /* L^-1 gr */
+    trmv(nf, L, 1, nf, 2, ek, vf2);   /* L^T e */
+    for (int f = 0; f < nf; f++) vf2[f] += vf[f];
+    trmv(nf, Vt, nf, 1, vflag ? 1 : 0, vf2, vf3);
+    for (int f = 0; f < nf; f++) vf3[f] *= D[f];
+    for (int j = 0; j < ns; j++) {
+      double s = 0.0;
+      for (int a = 0; a < na; a++) s += SR[IDX(a, j, ns)] * rk[a];
+      for (int f = 0; f < nf; f++) s -= Xt[IDX(f, j, ns)] * vf[f];
+      vs[j] = s;
     }
+    for (int i = 0; i < nx; i++) vx2[i] = 0.0;
+    for (int f = 0; f < nf; f++) {
+      const double *of = Oc + IDX(f, 0, nx);
+      double w = vf3[f];
+      for (int i = 0; i < nx; i++) vx2[i] += of[i] * w;
+    }
+    for (int j = 0; j < ns; j++) vx2[scol[j]] += vs[j];
     at_x(nx, bs, 1, Ak, vx, 1, pk, 1);
     const double *qk = q + (size_t)nx * k;
     for (int i = 0; i < nx; i++) pk[i] += qk[i] - vx2[i];
-    /* the terminal rows: Psi += (Gam^T Pi)^T (Y - Y Xi Y) Gam^T Pi;
-       Pi_k = A^T Pi - Om^T (I - Xi Y) Gam^T Pi */
-    double *Pik = Pis + (size_t)nx * nfx * k;
+    /* the terminal rows: Bc = V^T L^T Gam^T Pi;  Psi += Bc^T D Bc;
+       Pi_k = A^T Pi - Oc^T D Bc */
     if (nfx > 0) {
+      double *Pik = Pis + nxf * k;
       for (int f = 0; f < nf; f++)
         for (int j = 0; j < nfx; j++) {
           double s = 0.0;
           for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * Pin[IDX(grow[2 * f + m], j, nfx)];
           gPi[IDX(f, j, nfx)] = s;
         }
-      mm(nf, nf, nf, 1.0, Xik, nf, Y, nf, 0.0, B1, nf);        /* Xi Y */
-      mm(nf, nf, nf, -1.0, Y, nf, B1, nf, 0.0, YXY, nf);       /* -Y Xi Y */
-      for (size_t i = 0; i < nff; i++) YXY[i] += Y[i];
-      mm(nf, nfx, nf, 1.0, YXY, nf, gPi, nfx, 0.0, T3, nfx);
-      mtm(nfx, nfx, nf, 1.0, gPi, nfx, T3, nfx, 1.0, Psi, nfx);
-      mm(nf, nfx, nf, -1.0, B1, nf, gPi, nfx, 0.0, T3, nfx);   /* (I - Xi Y) gPi */
-      for (size_t i = 0; i < (size_t)nf * nfx; i++) T3[i] += gPi[i];
+      gemm(nf, nfx, nf, 1.0, L, 1, nf, gPi, nfx, 0.0, Bt, nfx, OP_A_UPPER);
+      gemm(nf, nfx, nf, 1.0, Vt, nf, 1, Bt, nfx, 0.0, Bc, nfx, vflag);
+      for (int f = 0; f < nf; f++)
+        for (int j = 0; j < nfx; j++) DBc[IDX(f, j, nfx)] = D[f] * Bc[IDX(f, j, nfx)];
+      gemm(nfx, nfx, nf, 1.0, Bc, 1, nfx, DBc, nfx, 1.0, Psi, nfx, C_LOWER);
       at_x(nx, bs, nfx, Ak, Pin, nfx, Pik, nfx);
-      mtm(nx, nfx, nf, -1.0, Om, nx, T3, nfx, 1.0, Pik, nfx);
+      gemm(nx, nfx, nf, -1.0, Oc, 1, nx, DBc, nfx, 1.0, Pik, nfx, 0);
     }
   }
-  /* forward passes: without nu (for the terminal step), then with it */
-  int psi_neg = 0;
+  /* forward passes: without nu (for the terminal step: dx only), then with it */
   for (int pass = (nfx > 0 ? 0 : 1); pass < 2; pass++) {
     memset(dx, 0, sizeof(double) * nx);
     for (int k = 0; k < K; k++) {
       const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
       const double *Sk = S + (size_t)na * nx * k, *ck = c + (size_t)nx * k;
-      const double *Ek = Es + nfn * k, *Xik = Xis + nff * k, *rinv = rinvs + (size_t)na * k;
-      const double *Pin = Pis + (size_t)nx * nfx * (k + 1);
+      const double *Ek = Es + nfn * k, *rinv = rinvs + (size_t)na * k;
+      const double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
+      const double *Pin = Pis + nxf * (k + 1);
       const double *dxk = dx + (size_t)nx * k;
       double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
-      /* p_{k+1} with nu */
-      for (int i = 0; i < nx; i++) {
-        double s = ps[IDX(k + 1, i, nx)];
-        if (pass == 1) for (int j = 0; j < nfx; j++) s += Pin[IDX(i, j, nfx)] * nu[j];
-        vx[i] = s;
-      }
       /* e + Gam^T Pi nu, then E dx + that */
       for (int f = 0; f < nf; f++) {
         double s = es[IDX(k, f, nf)];
@@ -452,30 +537,39 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         for (int i = 0; i < nx; i++) s += ef[i] * dxk[i];
         vf[f] = s;
       }
-      /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh */
+      /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
+         Xi = L^-T (I - V D V^T) L^-1 */
       const double *rk = r + (size_t)na * k;
       for (int a = 0; a < na; a++) {
         const double *sa = Sk + IDX(a, 0, nx);
         double s = rk[a];
         for (int j = 0; j < ns; j++) s += sa[scol[j]] * dxk[scol[j]];
-        for (int f = 0; f < nf; f++) s += Gk[IDX(f, a, na)] * vf[f];
-        va[a] = rinv[a] * s;
+        va[a] = s;
       }
+      for (int f = 0; f < nf; f++) {
+        const double *gf = Gk + IDX(f, 0, na);
+        double w = vf[f];
+        for (int a = 0; a < na; a++) va[a] += gf[a] * w;
+      }
+      for (int a = 0; a < na; a++) va[a] *= rinv[a];
       for (int f = 0; f < nf; f++) {
         double s = 0.0;
         const double *gf = Gk + IDX(f, 0, na);
         for (int a = 0; a < na; a++) s += gf[a] * va[a];
         vf2[f] = s;
       }
+      int lower = vlow[k] != 0.0;
+      trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
+      trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
+      for (int f = 0; f < nf; f++) vf3[f] *= D[f];
+      trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
+      for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
+      trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
+      for (int a = 0; a < na; a++) dvk[a] = -va[a];
       for (int f = 0; f < nf; f++) {
-        double s = 0.0;
-        for (int g = 0; g < nf; g++) s += Xik[IDX(f, g, nf)] * vf2[g];
-        vf[f] = s;
-      }
-      for (int a = 0; a < na; a++) {
-        double s = 0.0;
-        for (int f = 0; f < nf; f++) s += Gk[IDX(f, a, na)] * vf[f];
-        dvk[a] = -va[a] + rinv[a] * s;
+        const double *gf = Gk + IDX(f, 0, na);
+        double w = vf2[f];
+        for (int a = 0; a < na; a++) dvk[a] += rinv[a] * gf[a] * w;
       }
       /* dx+ = A dx + Gam G dv + c */
       for (int f = 0; f < nf; f++) {
@@ -492,12 +586,14 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         }
       for (int f = 0; f < nf; f++)
         for (int m = 0; m < gcnt[f]; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
-      /* lam_k = P_{k+1} dx+ + p_{k+1} */
+      if (pass == 0) continue;
+      /* lam_k = P_{k+1} dx+ + p_{k+1} + Pi_{k+1} nu */
       const double *Pn = Ps + nxx * (k + 1);
       double *lk = lam + (size_t)nx * k;
       for (int i = 0; i < nx; i++) {
-        double s = vx[i];
-        const double *pi = Pn + IDX(i, 0, nx);
+        double s = ps[IDX(k + 1, i, nx)];
+        const double *pi = Pn + IDX(i, 0, nx), *pr = Pin + IDX(i, 0, nfx);
+        for (int j = 0; j < nfx; j++) s += pr[j] * nu[j];
         for (int j = 0; j < nx; j++) s += pi[j] * dx1[j];
         lk[i] = s;
       }
@@ -505,7 +601,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     if (pass == 0) {
       /* nu = Psi^-1 (dx_K[fixed] - e) */
       memcpy(Psii, Psi, sizeof(double) * (size_t)nfx * nfx);
-      symmetrize(nfx, Psii);
+      mirror(nfx, Psii, nfx);
       memcpy(ptmp, Psii, sizeof(double) * (size_t)nfx * nfx);
       psi_neg = sym_inverse(nfx, ptmp, Psii, ptmp + (size_t)nfx * nfx);
       if (psi_neg < 0) { ret = 2; goto done; }
