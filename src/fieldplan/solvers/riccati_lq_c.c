@@ -133,10 +133,11 @@ static void tri_inv(int n, const double *l, double *out) {
 }
 
 /* eigen-decomposition of a symmetric n x n matrix by cyclic Jacobi: a is destroyed, ev
-   gets the eigenvalues, v (n x n) the eigenvectors as columns */
-static void jacobi(int n, double *a, double *ev, double *v) {
+   gets the eigenvalues, vt (n x n) the eigenvectors as rows.  Each rotation updates the
+   rows p and q (contiguous) and copies them to the columns (a stays symmetric). */
+static void jacobi(int n, double *a, double *ev, double *vt) {
   for (int i = 0; i < n; i++)
-    for (int j = 0; j < n; j++) v[IDX(i, j, n)] = i == j;
+    for (int j = 0; j < n; j++) vt[IDX(i, j, n)] = i == j;
   for (int sweep = 0; sweep < 60; sweep++) {
     double off = 0.0, tot = 0.0;
     for (int i = 0; i < n; i++)
@@ -148,25 +149,31 @@ static void jacobi(int n, double *a, double *ev, double *v) {
     if (off <= 1e-30 * tot || off == 0.0) break;
     for (int p = 0; p < n - 1; p++)
       for (int q = p + 1; q < n; q++) {
-        double apq = a[IDX(p, q, n)];
+        double *ap = a + IDX(p, 0, n), *aq = a + IDX(q, 0, n);
+        double apq = ap[q];
         if (apq == 0.0) continue;
-        double theta = (a[IDX(q, q, n)] - a[IDX(p, p, n)]) / (2.0 * apq);
+        double theta = (aq[q] - ap[p]) / (2.0 * apq);
         double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
         double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+        double app = ap[p] - t * apq, aqq = aq[q] + t * apq;
         for (int k = 0; k < n; k++) {
-          double akp = a[IDX(k, p, n)], akq = a[IDX(k, q, n)];
-          a[IDX(k, p, n)] = c * akp - s * akq;
-          a[IDX(k, q, n)] = s * akp + c * akq;
+          double x = ap[k], y = aq[k];
+          ap[k] = c * x - s * y;
+          aq[k] = s * x + c * y;
         }
+        ap[p] = app;
+        aq[q] = aqq;
+        ap[q] = 0.0;
+        aq[p] = 0.0;
         for (int k = 0; k < n; k++) {
-          double apk = a[IDX(p, k, n)], aqk = a[IDX(q, k, n)];
-          a[IDX(p, k, n)] = c * apk - s * aqk;
-          a[IDX(q, k, n)] = s * apk + c * aqk;
+          a[IDX(k, p, n)] = ap[k];
+          a[IDX(k, q, n)] = aq[k];
         }
+        double *vp = vt + IDX(p, 0, n), *vq = vt + IDX(q, 0, n);
         for (int k = 0; k < n; k++) {
-          double vkp = v[IDX(k, p, n)], vkq = v[IDX(k, q, n)];
-          v[IDX(k, p, n)] = c * vkp - s * vkq;
-          v[IDX(k, q, n)] = s * vkp + c * vkq;
+          double x = vp[k], y = vq[k];
+          vp[k] = c * x - s * y;
+          vq[k] = s * x + c * y;
         }
       }
   }
@@ -202,7 +209,7 @@ static int sym_inverse(int n, double *a, double *inv, double *tmp) {
   for (int i = 0; i < n; i++)
     for (int j = 0; j < n; j++) {
       double s = 0.0;
-      for (int k = 0; k < n; k++) s += v[IDX(i, k, n)] * v[IDX(j, k, n)] / ev[k];
+      for (int k = 0; k < n; k++) s += v[IDX(k, i, n)] * v[IDX(k, j, n)] / ev[k];
       inv[IDX(i, j, n)] = s;
     }
   return neg;
@@ -228,6 +235,18 @@ static void at_x(int nx, int bs, int m, const double *A, const double *X, int ld
 /* out (m x nx) = X A_k (X m x nx) */
 static void x_a(int nx, int bs, int m, const double *X, int ldx, const double *A,
                 double *out, int ldo) {
+  if (bs == 4) {
+    for (int i = 0; i < m; i++) {
+      const double *xi = X + IDX(i, 0, ldx);
+      double *oi = out + IDX(i, 0, ldo);
+      for (int b0 = 0; b0 < nx; b0 += 4) {
+        const double *ab = A + IDX(b0, b0, nx);
+        STORE(oi + b0, xi[b0] * LOAD(ab) + xi[b0 + 1] * LOAD(ab + nx)
+                       + xi[b0 + 2] * LOAD(ab + 2 * nx) + xi[b0 + 3] * LOAD(ab + 3 * nx));
+      }
+    }
+    return;
+  }
   for (int i = 0; i < m; i++) {
     const double *xi = X + IDX(i, 0, ldx);
     double *oi = out + IDX(i, 0, ldo);
@@ -240,7 +259,6 @@ static void x_a(int nx, int bs, int m, const double *X, int ldx, const double *A
   }
 }
 
-
 /* y = op(T) x for an n x n matrix T (op(T)(i, l) = T[i si + l sl]); tri: 0 full, 1 op(T)
    lower triangular, 2 upper */
 static void trmv(int n, const double *T, int si, int sl, int tri, const double *x, double *y) {
@@ -250,6 +268,25 @@ static void trmv(int n, const double *T, int si, int sl, int tri, const double *
     for (int l = l0; l < l1; l++) s += T[(size_t)i * si + (size_t)l * sl] * x[l];
     y[i] = s;
   }
+}
+
+/* x . y, in four lanes of four (a fixed order: the result does not depend on alignment) */
+static double dot(int n, const double *x, const double *y) {
+  int j = 0;
+  double s = 0.0;
+  if (n >= 16) {
+    v4d s0 = {0}, s1 = {0}, s2 = {0}, s3 = {0};
+    for (; j + 16 <= n; j += 16) {
+      s0 += LOAD(x + j) * LOAD(y + j);
+      s1 += LOAD(x + j + 4) * LOAD(y + j + 4);
+      s2 += LOAD(x + j + 8) * LOAD(y + j + 8);
+      s3 += LOAD(x + j + 12) * LOAD(y + j + 12);
+    }
+    v4d u = (s0 + s1) + (s2 + s3);
+    s = (u[0] + u[1]) + (u[2] + u[3]);
+  }
+  for (; j < n; j++) s += x[j] * y[j];
+  return s;
 }
 
 /* Return codes: 0 solved; 1 wrong inertia; 2 singular; 3 G R^-1 G^T not positive
@@ -279,7 +316,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
   size_t nas = (size_t)na * ns;
   /* stored: P, p, Pi for knots 0 .. K; E, e, rinv, L^-1, V^T, D, V^T's shape for stages */
-  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1;
+  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
                  + 2 * (size_t)ns + 64;
@@ -290,9 +327,9 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *Es = Pis + nxf * (K + 1), *es = Es + nfn * K, *rinvs = es + (size_t)nf * K;
   double *Lis = rinvs + (size_t)na * K, *Vts = Lis + nff * K, *Ds = Vts + nff * K;
   double *vlow = Ds + (size_t)nf * K; /* 1: V^T lower triangular (Z positive definite) */
-  double *t = vlow + K;
-  double *PG = t; t += nfn;  /* P Gam (nx x nf) */
-  double *PGt = t; t += nfn; /* its transpose */
+  double *ScTs = vlow + K; /* S's position columns, transposed (ns x na) */
+  double *t = ScTs + nas * K;
+  double *PGt = t; t += nfn; /* (P Gam)^T (nf x nx) */
   double *Ot = t; t += nfn;  /* L^-1 Om (nf x nx) */
   double *Oc = t; t += nfn;  /* V^T Ot */
   double *DOc = t; t += nfn; /* D Oc */
@@ -302,9 +339,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *B1 = t; t += nff;
   double *Mw = t; t += nff;
   double *Zc = t; t += nff;
-  double *Zv = t; t += nff;
-  double *Gt = t; t += (size_t)nf * na; /* G^T (na x nf) */
-  double *GR = t; t += (size_t)nf * na; /* G R^-1 */
+  double *GRt = t; t += (size_t)nf * na; /* R^-1 G^T (na x nf) */
   double *Sc = t; t += nas;             /* S's position columns (na x ns) */
   double *SR = t; t += nas;             /* R^-1 Sc */
   double *X = t; t += nfs;              /* G R^-1 Sc (nf x ns) */
@@ -353,26 +388,26 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
     for (int a = 0; a < na; a++) rinv[a] = 1.0 / R[IDX(k, a, na)];
     /* PG = P Gam; W = Gam^T P Gam; E = Gam^T P A = PG^T A (nf x nx) */
-    for (int i = 0; i < nx; i++)
-      for (int f = 0; f < nf; f++) {
-        double s = 0.0;
-        for (int m = 0; m < gcnt[f]; m++) s += Pn[IDX(i, grow[2 * f + m], nx)] * gval[2 * f + m];
-        PG[IDX(i, f, nf)] = s;
-        PGt[IDX(f, i, nx)] = s;
+    for (int f = 0; f < nf; f++) {  /* P is symmetric: (P Gam)^T's rows are Gam^T P's */
+      double *o = PGt + IDX(f, 0, nx);
+      for (int i = 0; i < nx; i++) o[i] = 0.0;
+      for (int m = 0; m < gcnt[f]; m++) {
+        const double *pr = Pn + IDX(grow[2 * f + m], 0, nx);
+        double g = gval[2 * f + m];
+        for (int i = 0; i < nx; i++) o[i] += g * pr[i];
       }
+    }
     for (int f = 0; f < nf; f++)
       for (int g = 0; g < nf; g++) {
         double s = 0.0;
-        for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * PG[IDX(grow[2 * f + m], g, nf)];
+        for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * PGt[IDX(g, grow[2 * f + m], nx)];
         W[IDX(f, g, nf)] = s;
       }
     x_a(nx, bs, nf, PGt, nx, Ak, Ek, nx);
     /* pc = P c + p;  e = Gam^T pc */
     for (int i = 0; i < nx; i++) {
       double s = pn[i];
-      const double *pi = Pn + IDX(i, 0, nx);
-      for (int j = 0; j < nx; j++) s += pi[j] * ck[j];
-      vx[i] = s;
+      vx[i] = s + dot(nx, Pn + IDX(i, 0, nx), ck);
     }
     for (int f = 0; f < nf; f++) {
       double s = 0.0;
@@ -381,22 +416,20 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     }
     /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
     for (int f = 0; f < nf; f++)
-      for (int a = 0; a < na; a++) {
-        double g = Gk[IDX(f, a, na)];
-        GR[IDX(f, a, na)] = g * rinv[a];
-        Gt[IDX(a, f, nf)] = g;
-      }
+      for (int a = 0; a < na; a++) GRt[IDX(a, f, nf)] = Gk[IDX(f, a, na)] * rinv[a];
+    double *ScTk = ScTs + nas * k;
     for (int a = 0; a < na; a++) {
       const double *sa = Sk + IDX(a, 0, nx);
       for (int j = 0; j < ns; j++) {
         double s = sa[scol[j]];
         Sc[IDX(a, j, ns)] = s;
+        ScTk[IDX(j, a, na)] = s;
         SR[IDX(a, j, ns)] = s * rinv[a];
       }
     }
-    gemm(nf, nf, na, 1.0, GR, na, 1, Gt, nf, 0.0, Y, nf, C_LOWER);
+    gemm(nf, nf, na, 1.0, Gk, na, 1, GRt, nf, 0.0, Y, nf, C_LOWER);
     mirror(nf, Y, nf);
-    gemm(nf, ns, na, 1.0, GR, na, 1, Sc, ns, 0.0, X, ns, 0);
+    gemm(nf, ns, na, 1.0, Gk, na, 1, SR, ns, 0.0, X, ns, 0);
     /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     memcpy(L, Y, sizeof(double) * nff);
     if (chol(nf, L)) { ret = 3; goto done; }
@@ -421,7 +454,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     } else {
       memcpy(Zc, Mw, sizeof(double) * nff);
       for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
-      jacobi(nf, Zc, ev, Zv);
+      jacobi(nf, Zc, ev, Vt);
       double emax = 0.0;
       for (int i = 0; i < nf; i++) emax = fabs(ev[i]) > emax ? fabs(ev[i]) : emax;
       for (int i = 0; i < nf; i++) {
@@ -429,8 +462,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         neg += ev[i] < 0.0;
         D[i] = 1.0 / ev[i];
       }
-      for (int i = 0; i < nf; i++)
-        for (int j = 0; j < nf; j++) Vt[IDX(i, j, nf)] = Zv[IDX(j, i, nf)];
       vlow[k] = 0.0;
     }
     n_neg += neg;
@@ -466,22 +497,18 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     mirror(nx, Pk, nx);
     /* hx = Sc^T R^-1 r - Xt^T L^-1 gr + Oc^T D V^T L^-1 om  (gr = GR r, om = gr + Y e,
        L^-1 om = L^-1 gr + L^T e);  p_k = q + A^T pc - hx */
-    for (int f = 0; f < nf; f++) {
-      double s = 0.0;
-      const double *gf = GR + IDX(f, 0, na);
-      for (int a = 0; a < na; a++) s += gf[a] * rk[a];
-      vf3[f] = s;
-    }
+    for (int a = 0; a < na; a++) va[a] = rinv[a] * rk[a];
+    for (int f = 0; f < nf; f++) vf3[f] = dot(na, Gk + IDX(f, 0, na), va);
     trmv(nf, Li, nf, 1, 1, vf3, vf);  /* L^-1 gr */
     trmv(nf, L, 1, nf, 2, ek, vf2);   /* L^T e */
     for (int f = 0; f < nf; f++) vf2[f] += vf[f];
     trmv(nf, Vt, nf, 1, vflag ? 1 : 0, vf2, vf3);
     for (int f = 0; f < nf; f++) vf3[f] *= D[f];
-    for (int j = 0; j < ns; j++) {
-      double s = 0.0;
-      for (int a = 0; a < na; a++) s += SR[IDX(a, j, ns)] * rk[a];
-      for (int f = 0; f < nf; f++) s -= Xt[IDX(f, j, ns)] * vf[f];
-      vs[j] = s;
+    for (int j = 0; j < ns; j++) vs[j] = dot(na, ScTk + IDX(j, 0, na), va);
+    for (int f = 0; f < nf; f++) {
+      const double *xf = Xt + IDX(f, 0, ns);
+      double w = vf[f];
+      for (int j = 0; j < ns; j++) vs[j] -= xf[j] * w;
     }
     for (int i = 0; i < nx; i++) vx2[i] = 0.0;
     for (int f = 0; f < nf; f++) {
@@ -497,12 +524,15 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
        Pi_k = A^T Pi - Oc^T D Bc */
     if (nfx > 0) {
       double *Pik = Pis + nxf * k;
-      for (int f = 0; f < nf; f++)
-        for (int j = 0; j < nfx; j++) {
-          double s = 0.0;
-          for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * Pin[IDX(grow[2 * f + m], j, nfx)];
-          gPi[IDX(f, j, nfx)] = s;
+      for (int f = 0; f < nf; f++) {
+        double *o = gPi + IDX(f, 0, nfx);
+        for (int j = 0; j < nfx; j++) o[j] = 0.0;
+        for (int m = 0; m < gcnt[f]; m++) {
+          const double *pr = Pin + IDX(grow[2 * f + m], 0, nfx);
+          double g = gval[2 * f + m];
+          for (int j = 0; j < nfx; j++) o[j] += g * pr[j];
         }
+      }
       gemm(nf, nfx, nf, 1.0, L, 1, nf, gPi, nfx, 0.0, Bt, nfx, OP_A_UPPER);
       gemm(nf, nfx, nf, 1.0, Vt, nf, 1, Bt, nfx, 0.0, Bc, nfx, vflag);
       for (int f = 0; f < nf; f++)
@@ -517,34 +547,29 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     memset(dx, 0, sizeof(double) * nx);
     for (int k = 0; k < K; k++) {
       const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
-      const double *Sk = S + (size_t)na * nx * k, *ck = c + (size_t)nx * k;
+      const double *ck = c + (size_t)nx * k;
       const double *Ek = Es + nfn * k, *rinv = rinvs + (size_t)na * k;
       const double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
       const double *Pin = Pis + nxf * (k + 1);
       const double *dxk = dx + (size_t)nx * k;
       double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
-      /* e + Gam^T Pi nu, then E dx + that */
+      /* pin = Pi_{k+1} nu; e + Gam^T pin + E dx */
+      if (pass == 1)
+        for (int i = 0; i < nx; i++) vx[i] = dot(nfx, Pin + IDX(i, 0, nfx), nu);
       for (int f = 0; f < nf; f++) {
         double s = es[IDX(k, f, nf)];
         if (pass == 1)
-          for (int m = 0; m < gcnt[f]; m++) {
-            const double *pr = Pin + IDX(grow[2 * f + m], 0, nfx);
-            double u = 0.0;
-            for (int j = 0; j < nfx; j++) u += pr[j] * nu[j];
-            s += gval[2 * f + m] * u;
-          }
-        const double *ef = Ek + IDX(f, 0, nx);
-        for (int i = 0; i < nx; i++) s += ef[i] * dxk[i];
-        vf[f] = s;
+          for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
+        vf[f] = s + dot(nx, Ek + IDX(f, 0, nx), dxk);
       }
       /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
          Xi = L^-T (I - V D V^T) L^-1 */
-      const double *rk = r + (size_t)na * k;
-      for (int a = 0; a < na; a++) {
-        const double *sa = Sk + IDX(a, 0, nx);
-        double s = rk[a];
-        for (int j = 0; j < ns; j++) s += sa[scol[j]] * dxk[scol[j]];
-        va[a] = s;
+      const double *rk = r + (size_t)na * k, *ScTk = ScTs + nas * k;
+      for (int a = 0; a < na; a++) va[a] = rk[a];
+      for (int j = 0; j < ns; j++) {
+        const double *sj = ScTk + IDX(j, 0, na);
+        double w = dxk[scol[j]];
+        for (int a = 0; a < na; a++) va[a] += sj[a] * w;
       }
       for (int f = 0; f < nf; f++) {
         const double *gf = Gk + IDX(f, 0, na);
@@ -552,12 +577,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         for (int a = 0; a < na; a++) va[a] += gf[a] * w;
       }
       for (int a = 0; a < na; a++) va[a] *= rinv[a];
-      for (int f = 0; f < nf; f++) {
-        double s = 0.0;
-        const double *gf = Gk + IDX(f, 0, na);
-        for (int a = 0; a < na; a++) s += gf[a] * va[a];
-        vf2[f] = s;
-      }
+      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
       int lower = vlow[k] != 0.0;
       trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
       trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
@@ -565,19 +585,15 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
       for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
       trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
-      for (int a = 0; a < na; a++) dvk[a] = -va[a];
+      for (int a = 0; a < na; a++) dvk[a] = 0.0;
       for (int f = 0; f < nf; f++) {
         const double *gf = Gk + IDX(f, 0, na);
         double w = vf2[f];
-        for (int a = 0; a < na; a++) dvk[a] += rinv[a] * gf[a] * w;
+        for (int a = 0; a < na; a++) dvk[a] += gf[a] * w;
       }
+      for (int a = 0; a < na; a++) dvk[a] = rinv[a] * dvk[a] - va[a];
       /* dx+ = A dx + Gam G dv + c */
-      for (int f = 0; f < nf; f++) {
-        double s = 0.0;
-        const double *gf = Gk + IDX(f, 0, na);
-        for (int a = 0; a < na; a++) s += gf[a] * dvk[a];
-        vf2[f] = s;
-      }
+      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
       for (int b0 = 0; b0 < nx; b0 += bs)
         for (int i = b0; i < b0 + bs; i++) {
           double s = ck[i];
@@ -590,12 +606,11 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       /* lam_k = P_{k+1} dx+ + p_{k+1} + Pi_{k+1} nu */
       const double *Pn = Ps + nxx * (k + 1);
       double *lk = lam + (size_t)nx * k;
-      for (int i = 0; i < nx; i++) {
-        double s = ps[IDX(k + 1, i, nx)];
-        const double *pi = Pn + IDX(i, 0, nx), *pr = Pin + IDX(i, 0, nfx);
-        for (int j = 0; j < nfx; j++) s += pr[j] * nu[j];
-        for (int j = 0; j < nx; j++) s += pi[j] * dx1[j];
-        lk[i] = s;
+      for (int i = 0; i < nx; i++) lk[i] = ps[IDX(k + 1, i, nx)] + vx[i];
+      for (int j = 0; j < nx; j++) {  /* P is symmetric: its rows are its columns */
+        const double *pj = Pn + IDX(j, 0, nx);
+        double w = dx1[j];
+        for (int i = 0; i < nx; i++) lk[i] += pj[i] * w;
       }
     }
     if (pass == 0) {
