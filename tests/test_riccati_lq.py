@@ -146,3 +146,32 @@ def test_compiled_recursion_inertia(tmp_path, monkeypatch) -> None:
         assert np.allclose(ref.dx, got.dx, rtol=1e-8, atol=1e-9)
         outcomes.add("solved")
     assert outcomes == {"refused", "solved"}
+
+
+@pytest.mark.parametrize("n_fixed", [0, 2])
+def test_compiled_recursion_stops_once_inertia_is_lost(n_fixed: int, tmp_path,
+                                                       monkeypatch) -> None:
+    """More negative stage eigenvalues than held terminal components cannot be made up by
+    Psi: the compiled recursion refuses at the stage where the count first exceeds them
+    (so it reports fewer than the reference, which counts all), and only where the
+    reference refuses too."""
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    stopped = 0
+    for seed in range(8):
+        pb = _block_problem(np.random.default_rng(100 + seed), n_fixed, convex=seed % 2 == 1)
+        try:
+            solve_lq(pb)
+        except InertiaError as exc:
+            with pytest.raises(InertiaError) as got:
+                lq(pb)
+            n_ref = int(str(exc).split()[0]) if "negative" in str(exc) else -1
+            if n_ref > n_fixed:  # the reference counted them all; the compiled one stopped
+                n_got = int(str(got.value).split()[0])
+                assert n_fixed < n_got <= n_ref
+                stopped += n_got < n_ref
+            continue
+        lq(pb)
+    assert stopped > 0

@@ -1,0 +1,127 @@
+"""One Newton step of the ``riccati`` method: numpy reference against the compiled recursion.
+
+Builds a random Newton system of the eight-ball sizes (K = 200 stages, 32 states, 16 force
+components, 64 commands, all 32 terminal components held) with the structure the compiled
+recursion assumes (block-diagonal ``A`` with blocks of 4, ``S`` nonzero in the even
+columns, ``Gam`` two nonzeros a column), checks that the compiled step agrees with the
+reference, and prints the median milliseconds per call of the numpy reference
+(:func:`fieldplan.solvers.riccati_lq.solve_lq`), of the C source of an earlier revision
+(``--before``, compiled to a temporary library; skipped when git cannot show it) and of the
+current compiled recursion.
+
+Usage::
+
+    python benchmarks/bench_riccati_lq.py [--calls 50] [--before c089cc9] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import numpy as np  # noqa: E402
+
+from fieldplan.solvers.riccati_lq import LqProblem, LqStep, solve_lq  # noqa: E402
+from fieldplan.solvers.riccati_lq_c import FLAGS, CompiledLq, riccati_library  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SOURCE = "src/fieldplan/solvers/riccati_lq_c.c"
+BLOCK = 4
+
+
+def random_problem(seed: int, n_st: int = 200, n_obj: int = 8, nf: int = 16,
+                   na: int = 64) -> LqProblem:
+    """A convex Newton system of the given sizes with the compiled recursion's structure."""
+    rng = np.random.default_rng(seed)
+    nx = BLOCK * n_obj
+
+    def sym(n: int) -> np.ndarray:
+        m = rng.normal(size=(n, n)) * 0.3
+        return m @ m.T + 0.1 * np.eye(n)
+
+    mask = np.kron(np.eye(n_obj), np.ones((BLOCK, BLOCK))).astype(bool)
+    A = np.eye(nx) + 0.05 * rng.normal(size=(n_st, nx, nx))
+    A[:, ~mask] = 0.0
+    S = rng.normal(size=(n_st, na, nx)) * 0.1
+    S[:, :, 1::2] = 0.0
+    gam = np.zeros((nx, nf))
+    for f in range(nf):
+        rows = rng.choice(nx, 2, replace=False)
+        gam[rows, f] = rng.uniform(0.5, 1.5, 2)
+    return LqProblem(
+        Q=np.stack([sym(nx) for _ in range(n_st + 1)]), q=rng.normal(size=(n_st + 1, nx)),
+        S=S, R=rng.uniform(1.0, 3.0, (n_st, na)), r=rng.normal(size=(n_st, na)), A=A,
+        G=rng.normal(size=(n_st, nf, na)), c=rng.normal(size=(n_st, nx)) * 0.1, gam=gam,
+        fixed=np.ones(nx, dtype=bool), e=rng.normal(size=nx) * 0.1,
+    )
+
+
+def median_ms(fn: Callable[[LqProblem], LqStep], pb: LqProblem, calls: int) -> float:
+    fn(pb)
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn(pb)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def before_library(rev: str, folder: Path) -> Path | None:
+    """The recursion's C source at git revision ``rev``, compiled; None when unavailable."""
+    show = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{SOURCE}"],
+                          capture_output=True, text=True)
+    if show.returncode != 0:
+        return None
+    src, out = folder / "before.c", folder / "before.so"
+    src.write_text(show.stdout)
+    cc = subprocess.run(["cc", *FLAGS, str(src), "-o", str(out), "-lm"],
+                        capture_output=True, text=True)
+    return out if cc.returncode == 0 else None
+
+
+def worst(ref: LqStep, got: LqStep) -> float:
+    return max(float(np.max(np.abs(getattr(ref, n) - getattr(got, n))
+                            / (1.0 + np.abs(getattr(ref, n)))))
+               for n in ("dx", "dv", "lam", "nu"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--calls", type=int, default=50, help="timed calls of each compiled one")
+    ap.add_argument("--before", default="c089cc9",
+                    help="git revision whose C recursion to compare ('' to skip)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    pb = random_problem(args.seed)
+    s_cols = np.arange(0, pb.A.shape[1], 2)
+    ref = solve_lq(pb)
+    rows = [("numpy reference", median_ms(solve_lq, pb, max(3, args.calls // 10)), 0.0)]
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = before_library(args.before, Path(tmp)) if args.before else None
+        if lib is not None:
+            old = CompiledLq(lib, BLOCK, s_cols)
+            ms = median_ms(old, pb, args.calls)
+            rows.append((f"C at {args.before}", ms, worst(ref, old(pb))))
+        elif args.before:
+            print(f"(no C source at revision {args.before}: skipped)", file=sys.stderr)
+        new = CompiledLq(riccati_library().path, BLOCK, s_cols)
+        rows.append(("C now", median_ms(new, pb, args.calls), worst(ref, new(pb))))
+    n_st, nx = pb.c.shape
+    print(f"K={n_st} nx={nx} nf={pb.gam.shape[1]} na={pb.R.shape[1]} nfx={int(pb.fixed.sum())}")
+    print(f"{'':18s} {'ms/call':>9s} {'max rel. diff to reference':>28s}")
+    for name, ms, err in rows:
+        print(f"{name:18s} {ms:9.2f} {err:28.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
