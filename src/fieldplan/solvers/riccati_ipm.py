@@ -62,8 +62,8 @@ class IpmOptions:
     delta_w_max: float = 1e40
     max_soc: int = 4
     y_init: str = "z"
-    delta_skip_zero: bool = False
-    delta_decrease: float = 1 / 3
+    delta_skip_zero: bool = True
+    delta_decrease: float = 0.5
     z_init: float = 0.0
 
 
@@ -313,7 +313,8 @@ def solve_ipm(
         r = 2 * v - np.where(bv.has_lo, mu / gvl, 0.0) + np.where(bv.has_hi, mu / gvu, 0.0)
         tl = time.perf_counter()
         delta = 0.0
-        if opt.delta_skip_zero and info["delta_w"] and info["delta_w"][-1] > 0:
+        if (opt.delta_skip_zero and info["delta_w"] and info["delta_w"][-1] > 0
+                and delta_last * opt.delta_decrease >= opt.delta_w0):
             delta = max(opt.delta_w_min, delta_last * opt.delta_decrease)  # needed last time
         step = None
         n_lq = 0
