@@ -61,7 +61,7 @@ CASES: dict[str, tuple[Callable[[], Scenario], str | None]] = {
 }
 #: Warm-start cases: the object whose start moves, and by how much (m).
 WARM_CASES = {"m8-warm": (0, (0.0, 0.005))}
-METHODS = ("fatrop", "fatrop-wheel", "fast", "baseline")
+METHODS = ("riccati", "fatrop", "fatrop-wheel", "fast", "baseline")
 #: Extra environment of a method's worker processes.
 METHOD_ENV = {"fatrop-wheel": {"FIELDPLAN_BLASFEO": "wheel"}}
 
@@ -73,6 +73,9 @@ def solver_method(method: str) -> str:
 
 def time_split(extra: dict[str, Any], solve_s: float) -> tuple[float, float, float]:
     """``(compile_s, eval_s, linalg_s)`` of a plan's solver statistics."""
+    if "riccati_time" in extra and "fallback" not in extra:
+        rt = extra["riccati_time"]
+        return 0.0, float(rt["evaluation"]), float(rt["linear_algebra"])
     if "fatrop_time" in extra:
         ft = extra["fatrop_time"]
         return (float(extra.get("compile_time", 0.0)), float(ft["evaluation"]),

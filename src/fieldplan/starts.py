@@ -5,9 +5,10 @@ optimum, sometimes a cheaper one. :func:`plan_two_starts` solves the scenario fr
 configured start in the calling thread (with its progress and Ctrl-C) and, at the same time
 in a worker thread, from a second start: the initial paths bent to the *other* side (the
 warm start of the fast and FATROP methods bends every path by half a coil pitch to its
-right; the second start bends it to its left). Both run FATROP on their own copy of the
-compiled library (its stop flag and last-iterate record are the library's global state), so
-they take a core each. The second start gets at most :data:`GRACE` times the first's time;
+right; the second start bends it to its left). Both run the riccati method (whose compiled
+parts keep no global state) or FATROP, each on its own copy of the compiled library (its
+stop flag and last-iterate record are the library's global state), so they take a core
+each. The second start gets at most :data:`GRACE` times the first's time;
 of the plans that end solved *and* pass the independent checker, the cheaper is kept.
 
 A run's ``solver.extra["starts"]`` records both (start, status, cost, iterations, time,
@@ -39,9 +40,9 @@ def second_start_refused(scenario: Scenario, guess: InitialGuess | None = None) 
     if guess is not None and guess.init.startswith("warm"):
         return "a warm start keeps the earlier plan's paths, so there is no other bend to try"
     backend, _why = choose_backend(scenario, scenario.plan.method)
-    if backend.name != "fatrop":
-        return (f"a second start runs beside the first only with the FATROP method "
-                f"(this scenario is planned with {backend.name})")
+    if backend.name not in ("fatrop", "riccati"):
+        return (f"a second start runs beside the first only with the riccati and FATROP "
+                f"methods (this scenario is planned with {backend.name})")
     if scenario.n_objects < 2 or scenario.dim != 2:
         return "a second start bends the paths the other way: it needs two or more objects in 2D"
     return None

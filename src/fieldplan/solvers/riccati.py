@@ -146,8 +146,8 @@ def solve_riccati(
     warm = None
     duals = guess.duals if from_plan else None
     if duals is not None and duals.get("method") == "riccati":
-        warm = {"lam": np.asarray(duals["lam"]), "y": np.asarray(duals["y"])}
-        if warm["lam"].shape != (shape.n_knots - 1, shape.nx):
+        warm = {k: np.asarray(v, dtype=float) for k, v in duals.items() if k != "method"}
+        if warm.get("lam", np.zeros(0)).shape != (shape.n_knots - 1, shape.nx) or "y" not in warm:
             warm = None
     extra["warm_duals"] = warm is not None
     opts = IpmOptions(
@@ -186,8 +186,9 @@ def solve_riccati(
         extra["second_order_corrections"] = int(info.get("soc", 0))
     z = _join(res.x, res.v)[inverse]
     if status == "Solve_Succeeded":
-        extra["_duals"] = {"method": "riccati", "lam": res.lam, "y": res.y}
-    if status not in KEPT:
+        extra["_duals"] = {"method": "riccati", "lam": res.lam, "y": res.y,
+                           **res.info.get("multipliers", {})}
+    if status not in KEPT and not tr.options.get("_no_fallback"):  # else: a second start
         from .fatrop import solve_fatrop
         from .fatrop_direct import DIRECT_DRIVER
 

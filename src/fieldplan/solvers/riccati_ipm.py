@@ -44,6 +44,25 @@ class IpmOptions:
         Initial barrier parameter; how far the start is pushed inside its bounds.
     kappa_eps, kappa_mu, theta_mu
         When and how ``mu`` decreases.
+    tau_min, s_max, kappa_sigma
+        Fraction to the boundary, the optimality error's scaling, the multipliers'
+        safeguard (IPOPT's).
+    delta_w0, delta_w_min, delta_w_max
+        The inertia correction's first, smallest and largest ``delta_w``; a failed try
+        multiplies it by 100 (the first time) or 8.
+    max_soc
+        Second-order corrections per line search.
+    y_init, z_init
+        The start of the inequality rows' multipliers (``"zero"``, or ``"z"``: their
+        slacks' bound multipliers) and of every bound multiplier (``z_init``; ``<= 0``:
+        ``mu / slack``). The defaults are IPOPT's (``bound_mult_init_val = 1``, equality
+        multipliers from zero). Measured on ten generated scenarios (2-8 balls): summed
+        cost 30.9 against 34.7 with ``"z"`` and ``mu / slack``.
+    delta_skip_zero, delta_decrease
+        After an iteration that needed ``delta_w``, start the next one's correction at
+        ``delta_decrease`` times it instead of trying none first (while that is at least
+        ``delta_w0``). Measured on the same ten: 1089 Newton solves in 869 iterations,
+        against 1537 in 813 without.
     """
 
     tol: float = 1e-6
@@ -61,10 +80,10 @@ class IpmOptions:
     delta_w_min: float = 1e-20
     delta_w_max: float = 1e40
     max_soc: int = 4
-    y_init: str = "z"
+    y_init: str = "zero"
+    z_init: float = 1.0
     delta_skip_zero: bool = True
     delta_decrease: float = 0.5
-    z_init: float = 0.0
 
 
 @dataclass
@@ -170,7 +189,8 @@ def solve_ipm(
 
     ``x_bounds`` ``(N, nx)`` each: knot 0 must be held (equal bounds), as may any part of
     the last knot; no other variable may be. ``warm``: multipliers of an earlier solve
-    (``lam``, ``y``) to start from. ``stage``: the evaluator of the stage quantities
+    (``lam``, ``y``, and where given the bound multipliers ``zs``, ``zxl``, ``zxu``,
+    ``zvl``, ``zvu`` of ``info["multipliers"]``) to start from. ``stage``: the evaluator of the stage quantities
     (default :class:`NumpyStage`).
 
     Raises
@@ -210,16 +230,27 @@ def solve_ipm(
     s = np.maximum(pr.value, push * np.maximum(1.0, np.abs(pr.value)))
     mu = opt.mu_init
     lam = np.zeros((n_st, nx)) if warm is None else np.array(warm["lam"], dtype=float)
-    zinit = (lambda gap: mu / gap) if opt.z_init <= 0 else (lambda gap: opt.z_init + 0 * gap)
-    zs = zinit(s)
+    # bound multipliers: IPOPT's constant start; from an earlier plan, its multipliers where
+    # they were recorded, else centred on the (small) barrier parameter of a warm start
+    zinit: Callable[[np.ndarray], np.ndarray] = (
+        (lambda gap: mu / gap) if opt.z_init <= 0 or warm is not None
+        else (lambda gap: np.full_like(gap, opt.z_init)))
+
+    def start_z(name: str, gap: np.ndarray, has: np.ndarray | None = None) -> np.ndarray:
+        z = zinit(gap)
+        if warm is not None and name in warm and np.shape(warm[name]) == gap.shape:
+            z = np.maximum(np.asarray(warm[name], dtype=float), mu / gap * 1e-2)
+        return z if has is None else np.where(has, z, 0.0)
+
+    zs = start_z("zs", s)
     y = (zs.copy() if opt.y_init == "z" else np.zeros_like(s)) if warm is None else \
         np.maximum(np.array(warm["y"], dtype=float), 0.0)
-    if warm is not None:
+    if warm is not None and "zs" not in warm:
         zs = np.maximum(y, mu / s * 1e-2)
     gxl, gxu = bx.gaps(x)
     gvl, gvu = bv.gaps(v)
-    zxl, zxu = np.where(bx.has_lo, zinit(gxl), 0.0), np.where(bx.has_hi, zinit(gxu), 0.0)
-    zvl, zvu = np.where(bv.has_lo, zinit(gvl), 0.0), np.where(bv.has_hi, zinit(gvu), 0.0)
+    zxl, zxu = start_z("zxl", gxl, bx.has_lo), start_z("zxu", gxu, bx.has_hi)
+    zvl, zvu = start_z("zvl", gvl, bv.has_lo), start_z("zvu", gvu, bv.has_hi)
     delta_last = 0.0
     filt: list[tuple[float, float]] = []
 
@@ -422,6 +453,7 @@ def solve_ipm(
         it += 1
     times["total"] = time.perf_counter() - t_start
     info["n_free"] = n_free
+    info["multipliers"] = {"zs": zs, "zxl": zxl, "zxu": zxu, "zvl": zvl, "zvu": zvu}
     return IpmResult(x, v, status, it, lam, y, times, info)
 
 
