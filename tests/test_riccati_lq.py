@@ -175,3 +175,23 @@ def test_compiled_recursion_stops_once_inertia_is_lost(n_fixed: int, tmp_path,
             continue
         lq(pb)
     assert stopped > 0
+
+
+def test_objects_at_one_place_are_solved(tmp_path, monkeypatch) -> None:
+    """Two objects at one place have equal force maps (``G R^-1 G^T`` singular): both
+    recursions still solve the system, and agree with the dense KKT solve."""
+    from dataclasses import replace
+
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    rng = np.random.default_rng(3)
+    pb = _block_problem(rng, n_fixed=8)
+    G = pb.G.copy()
+    G[:, 2:4] = G[:, 0:2]  # objects 0 and 1: the same force rows at every stage
+    pb = replace(pb, G=G)
+    dx, dv, lam, _ = _dense(pb)
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    for step in (solve_lq(pb), lq(pb)):
+        assert np.abs(step.dx - dx).max() < 1e-6 * (1 + np.abs(dx).max())
+        assert np.abs(step.dv - dv).max() < 1e-6 * (1 + np.abs(dv).max())

@@ -11,7 +11,7 @@ from typing import Any
 def register(sub: Any) -> None:
     """Add the ``info`` subcommand."""
     p = sub.add_parser("info", help="versions and paths in use: CasADi, IPOPT, FATROP, "
-                       "BLASFEO and its target, the compile cache")
+                       "BLASFEO and its target, the riccati method, the compile cache")
     p.set_defaults(func=cmd_info)
 
 
@@ -55,6 +55,12 @@ def solver_info() -> list[tuple[str, str]]:
                      "direct driver)"))
     else:
         rows.append(("fatrop driver", f"direct, on FATROP's C interface (compiled with {cxx})"))
+    from ..solvers.compiled import which_compiler
+
+    cc = which_compiler("CC", "cc", "gcc")
+    rows.append(("riccati", "our interior-point method; its recursion and stage evaluation "
+                 + (f"compiled with {cc} (once for every shape)" if cc else
+                    "in numpy (no C compiler)")))
     folder = cache_dir()
     libs = sorted(folder.glob("fatrop_*.so")) if folder.exists() else []
     direct = sorted(folder.glob("direct_*.so")) if folder.exists() else []

@@ -189,20 +189,41 @@ def solve_riccati(
         extra["_duals"] = {"method": "riccati", "lam": res.lam, "y": res.y,
                            **res.info.get("multipliers", {})}
     if status not in KEPT and not tr.options.get("_no_fallback"):  # else: a second start
+        z, status, iterations = _fall_back(tr, guess, progress, should_stop, deadline, log,
+                                           status, iterations, extra)
+    return z, status, iterations, extra
+
+
+def _fall_back(tr: Transcription, guess: InitialGuess, progress: Callable[[Any], None] | None,
+               should_stop: Callable[[], bool] | None, deadline: float | None,
+               log: Callable[[str], None], status: str, iterations: int,
+               extra: dict[str, Any]) -> tuple[np.ndarray, str, int]:
+    """Solve again with the method ``auto`` would take after this one: FATROP (which falls
+    back to IPOPT itself) where it is preferred, else IPOPT (the fast method)."""
+    from . import FatropBackend
+
+    fatrop = FatropBackend()
+    why = fatrop.not_preferred(tr.scenario) or fatrop.unavailable()
+    other = "FATROP" if why is None else "IPOPT"
+    log(f"the riccati solver ended with {status} after {iterations} iterations; "
+        f"solving with {other}")
+    extra["fallback"] = f"riccati ended with {status}: {other}"
+    if why is None:
         from .fatrop import solve_fatrop
         from .fatrop_direct import DIRECT_DRIVER
 
-        log(f"the riccati solver ended with {status} after {iterations} iterations; "
-            "solving with FATROP")
-        extra["fallback"] = f"riccati ended with {status}: FATROP"
         z, status, it2, fx = solve_fatrop(tr, guess, progress, should_stop, deadline,
                                           DIRECT_DRIVER)
-        iterations += it2
-        extra.update({f"fatrop_{k}" if not k.startswith(("_", "fallback")) else k: v
-                      for k, v in fx.items()})
         ipopt = tr.options.get("solver_name") == "fatrop+ipopt"  # FATROP failed too
         tr.options["solver_name"] = "riccati+fatrop" + ("+ipopt" if ipopt else "")
-    return z, status, iterations, extra
+    else:
+        from .fast_ipopt import solve_fast
+
+        z, status, it2, fx = solve_fast(tr, guess, progress, should_stop, deadline=deadline)
+        tr.options["solver_name"] = "riccati+ipopt"
+    extra.update({(k if k.startswith(("_", "fallback")) else f"{other.lower()}_{k}"): v
+                  for k, v in fx.items()})
+    return z, status, iterations + it2
 
 
 __all__ = ["build_riccati", "linear_solver", "ocp_data", "solve_riccati", "stage_evaluator"]

@@ -190,8 +190,8 @@ def solve_ipm(
     ``x_bounds`` ``(N, nx)`` each: knot 0 must be held (equal bounds), as may any part of
     the last knot; no other variable may be. ``warm``: multipliers of an earlier solve
     (``lam``, ``y``, and where given the bound multipliers ``zs``, ``zxl``, ``zxu``,
-    ``zvl``, ``zvu`` of ``info["multipliers"]``) to start from. ``stage``: the evaluator of the stage quantities
-    (default :class:`NumpyStage`).
+    ``zvl``, ``zvu`` of ``info["multipliers"]``) to start from. ``stage``: the evaluator
+    of the stage quantities (default :class:`~.riccati_eval_c.NumpyStage`).
 
     Raises
     ------
@@ -473,8 +473,8 @@ def _acceptable(theta: float, phi: float, th_t: float, ph_t: float, alpha: float
 
 
 def _soc(lq: LqSolver, pb: LqProblem, ht: np.ndarray, rct: np.ndarray, h: np.ndarray,
-         rc: np.ndarray, sig_s: np.ndarray, J: np.ndarray, free_x: np.ndarray, tau: float, x: np.ndarray,
-         v: np.ndarray, s: np.ndarray, bx: _Box, bv: _Box, alpha: float, max_soc: int,
+         rc: np.ndarray, sig_s: np.ndarray, J: np.ndarray, free_x: np.ndarray, tau: float,
+         x: np.ndarray, v: np.ndarray, s: np.ndarray, bx: _Box, bv: _Box, alpha: float, max_soc: int,
          parts: Any, theta_of: Any, phi_of: Any, mu: float, theta: float, phi: float,
          grad_phi: float, theta_max: float, theta_min: float,
          filt: list[tuple[float, float]]) -> tuple[_Point, float, float, bool] | None:

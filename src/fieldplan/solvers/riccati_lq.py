@@ -37,6 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Relative jitter added to a singular ``G R^-1 G^T`` (objects at one place).
+JITTER = 1e-10
+
 
 class InertiaError(ArithmeticError):
     """The Newton system's matrix has the wrong inertia: the Hessian is not positive
@@ -124,8 +127,15 @@ def solve_lq(pb: LqProblem) -> LqStep:
         X = GR @ S
         try:
             L = np.linalg.cholesky(Y)
-        except np.linalg.LinAlgError as exc:
-            raise InertiaError(f"stage {k}: G R^-1 G^T") from exc
+        except np.linalg.LinAlgError:
+            # objects at one place have equal force maps, and Y is singular; the step
+            # depends on Y through Xi = W (I + Y W)^-1, continuously, so a relative jitter
+            # changes it by about as much
+            Y = Y + JITTER * max(float(np.max(np.diag(Y))), 0.0) * np.eye(nf)
+            try:
+                L = np.linalg.cholesky(Y)
+            except np.linalg.LinAlgError as exc:
+                raise InertiaError(f"stage {k}: G R^-1 G^T") from exc
         Mw = L.T @ W @ L
         ev, U = np.linalg.eigh(eye + Mw)
         if np.min(np.abs(ev)) < 1e-12 * max(1.0, float(np.max(np.abs(ev)))):

@@ -24,6 +24,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+/* relative jitter of a singular G R^-1 G^T (riccati_lq.py: JITTER) */
+#define JITTER 1e-10
 #define IDX(i, j, ld) ((size_t)(i) * (size_t)(ld) + (size_t)(j))
 
 /* four doubles (GCC and Clang vector extension; loads and stores need no alignment) */
@@ -432,7 +434,16 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     gemm(nf, ns, na, 1.0, Gk, na, 1, SR, ns, 0.0, X, ns, 0);
     /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     memcpy(L, Y, sizeof(double) * nff);
-    if (chol(nf, L)) { ret = 3; goto done; }
+    if (chol(nf, L)) {
+      /* objects at one place have equal force maps, and Y is singular. The step depends on
+         Y through Xi = W (I + Y W)^-1, continuously: a jitter of JITTER times Y's largest
+         diagonal entry changes it by about that much (relative) */
+      double dmax = 0.0;
+      for (int f = 0; f < nf; f++) dmax = Y[IDX(f, f, nf)] > dmax ? Y[IDX(f, f, nf)] : dmax;
+      for (int f = 0; f < nf; f++) Y[IDX(f, f, nf)] += JITTER * dmax;
+      memcpy(L, Y, sizeof(double) * nff);
+      if (!(dmax > 0.0) || chol(nf, L)) { ret = 3; goto done; }
+    }
     tri_inv(nf, L, Li);
     gemm(nf, nf, nf, 1.0, W, nf, 1, L, nf, 0.0, B1, nf, 0);
     gemm(nf, nf, nf, 1.0, L, 1, nf, B1, nf, 0.0, Mw, nf, OP_A_UPPER | C_LOWER);

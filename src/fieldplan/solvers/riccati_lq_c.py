@@ -21,7 +21,7 @@ from .compiled import CompiledLibrary, build_cached, cache_dir, shape_key, which
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 2
+VERSION = 3
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
