@@ -101,34 +101,43 @@ static void mirror(int n, double *a, int lda) {
   for (int i = 0; i < n; i++)
     for (int j = i + 1; j < n; j++) a[IDX(i, j, lda)] = a[IDX(j, i, lda)];
 }
-/* lower Cholesky factor of a symmetric n x n matrix in place (upper part zeroed); 0: ok */
-static int chol(int n, double *a) {
+/* lower Cholesky factor of a symmetric n x n matrix in place (upper part zeroed); 0: ok.
+   Right-looking: column j is copied to col (n doubles) so that each row's update is one
+   contiguous axpy (the compiler vectorizes it; a dot-product form would not be). */
+static int chol(int n, double *a, double *col) {
   for (int j = 0; j < n; j++) {
     double d = a[IDX(j, j, n)];
-    for (int l = 0; l < j; l++) d -= a[IDX(j, l, n)] * a[IDX(j, l, n)];
     if (!(d > 0.0)) return 1;
     d = sqrt(d);
     a[IDX(j, j, n)] = d;
+    double di = 1.0 / d;
+    for (int i = j + 1; i < n; i++) col[i] = a[IDX(i, j, n)] *= di;
     for (int i = j + 1; i < n; i++) {
-      double s = a[IDX(i, j, n)];
-      for (int l = 0; l < j; l++) s -= a[IDX(i, l, n)] * a[IDX(j, l, n)];
-      a[IDX(i, j, n)] = s / d;
+      double *ai = a + IDX(i, 0, n);
+      double w = col[i];
+      for (int l = j + 1; l <= i; l++) ai[l] -= w * col[l];
     }
-    for (int i = 0; i < j; i++) a[IDX(i, j, n)] = 0.0;
   }
+  for (int i = 0; i < n; i++)
+    for (int j = i + 1; j < n; j++) a[IDX(i, j, n)] = 0.0;
   return 0;
 }
 
-/* inverse of a lower triangular n x n matrix (out lower, upper zero) */
+/* inverse of a lower triangular n x n matrix (out lower, upper zero), row by row: row i
+   of the inverse is (e_i - sum_{m<i} l[i, m] out[m, :]) / l[i, i], contiguous axpys */
 static void tri_inv(int n, const double *l, double *out) {
   memset(out, 0, sizeof(double) * (size_t)n * (size_t)n);
-  for (int j = 0; j < n; j++) {
-    out[IDX(j, j, n)] = 1.0 / l[IDX(j, j, n)];
-    for (int i = j + 1; i < n; i++) {
-      double s = 0.0;
-      for (int m = j; m < i; m++) s -= l[IDX(i, m, n)] * out[IDX(m, j, n)];
-      out[IDX(i, j, n)] = s / l[IDX(i, i, n)];
+  for (int i = 0; i < n; i++) {
+    double *oi = out + IDX(i, 0, n);
+    const double *li = l + IDX(i, 0, n);
+    for (int m = 0; m < i; m++) {
+      const double *om = out + IDX(m, 0, n);
+      double w = li[m];
+      for (int j = 0; j <= m; j++) oi[j] -= w * om[j];
     }
+    double d = 1.0 / li[i];
+    for (int j = 0; j < i; j++) oi[j] *= d;
+    oi[i] = d;
   }
 }
 
@@ -185,7 +194,7 @@ static void jacobi(int n, double *a, double *ev, double *vt) {
 static int sym_inverse(int n, double *a, double *inv, double *tmp) {
   double *c = tmp, *ci = tmp + (size_t)n * n;
   memcpy(c, a, sizeof(double) * (size_t)n * n);
-  if (chol(n, c) == 0) {
+  if (chol(n, c, tmp + 2 * (size_t)n * n) == 0) {
     double dmin = INFINITY, dmax = 0.0;
     for (int i = 0; i < n; i++) {
       double d = c[IDX(i, i, n)] * c[IDX(i, i, n)];
@@ -259,17 +268,6 @@ static void x_a(int nx, int bs, int m, const double *X, int ldx, const double *A
   }
 }
 
-/* y = op(T) x for an n x n matrix T (op(T)(i, l) = T[i si + l sl]); tri: 0 full, 1 op(T)
-   lower triangular, 2 upper */
-static void trmv(int n, const double *T, int si, int sl, int tri, const double *x, double *y) {
-  for (int i = 0; i < n; i++) {
-    double s = 0.0;
-    int l0 = tri == 2 ? i : 0, l1 = tri == 1 ? i + 1 : n;
-    for (int l = l0; l < l1; l++) s += T[(size_t)i * si + (size_t)l * sl] * x[l];
-    y[i] = s;
-  }
-}
-
 /* x . y, in four lanes of four (a fixed order: the result does not depend on alignment) */
 static double dot(int n, const double *x, const double *y) {
   int j = 0;
@@ -285,8 +283,71 @@ static double dot(int n, const double *x, const double *y) {
     v4d u = (s0 + s1) + (s2 + s3);
     s = (u[0] + u[1]) + (u[2] + u[3]);
   }
+  if (j + 4 <= n) {
+    v4d s0 = {0};
+    for (; j + 4 <= n; j += 4) s0 += LOAD(x + j) * LOAD(y + j);
+    s += (s0[0] + s0[1]) + (s0[2] + s0[3]);
+  }
   for (; j < n; j++) s += x[j] * y[j];
   return s;
+}
+
+/* y (n) = beta y + sum_{i < m} w[i] A[i, :] (A m x n row-major): the rows are added four at
+   a time, so that y is loaded and stored once per four rows */
+static void gemv_t(int m, int n, const double *A, int lda, const double *w, double beta,
+                   double *y) {
+  if (beta == 0.0) memset(y, 0, sizeof(double) * (size_t)n);
+  else if (beta != 1.0) for (int j = 0; j < n; j++) y[j] *= beta;
+  int i = 0;
+  for (; i + 4 <= m; i += 4) {
+    const double *a0 = A + IDX(i, 0, lda), *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
+    double w0 = w[i], w1 = w[i + 1], w2 = w[i + 2], w3 = w[i + 3];
+    for (int j = 0; j < n; j++) y[j] += (w0 * a0[j] + w1 * a1[j]) + (w2 * a2[j] + w3 * a3[j]);
+  }
+  for (; i < m; i++) {
+    const double *ai = A + IDX(i, 0, lda);
+    double wi = w[i];
+    for (int j = 0; j < n; j++) y[j] += wi * ai[j];
+  }
+}
+
+/* y = op(T) x for an n x n matrix T (op(T)(i, l) = T[i si + l sl]; si == 1 or sl == 1);
+   tri: 0 full, 1 op(T) lower triangular, 2 upper.  Row dots when op(T)'s rows are
+   contiguous, row axpys (of T's rows) when they are its columns. */
+static void trmv(int n, const double *T, int si, int sl, int tri, const double *x, double *y) {
+  if (sl == 1) {
+    for (int i = 0; i < n; i++) {
+      int l0 = tri == 2 ? i : 0, l1 = tri == 1 ? i + 1 : n;
+      y[i] = dot(l1 - l0, T + (size_t)i * si + l0, x + l0);
+    }
+    return;
+  }
+  /* op(T) = T^T with T's rows of stride sl: y[i] = sum_l T[l, i] x[l] */
+  memset(y, 0, sizeof(double) * (size_t)n);
+  for (int l = 0; l < n; l++) {
+    const double *tl = T + (size_t)l * sl;
+    double w = x[l];
+    int i0 = tri == 1 ? l : 0, i1 = tri == 2 ? l + 1 : n; /* op(T) lower: T upper */
+    for (int i = i0; i < i1; i++) y[i] += tl[i] * w;
+  }
+}
+
+/* doubles of workspace fp_riccati needs */
+static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
+  size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
+  size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
+  size_t nas = (size_t)na * ns;
+  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
+  size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
+                 + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
+                 + 2 * (size_t)ns + 64;
+  return per_knot * (size_t)(K + 1) + per_stage * (size_t)K + tmp_n;
+}
+
+/* the workspace fp_riccati needs, in doubles (a caller that keeps one across calls of the
+   same sizes saves the allocation and the page faults of a fresh one each call) */
+long fp_riccati_work(int K, int nx, int nf, int na, int nfx, int ns) {
+  return (long)work_size(K, nx, nf, na, nfx, ns);
 }
 
 /* Return codes: 0 solved; 1 wrong inertia; 2 singular; 3 G R^-1 G^T not positive
@@ -296,7 +357,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
                const double *Q, const double *q, const double *S, const double *R,
                const double *r, const double *A, const double *G, const double *c,
                const double *gam, const int *fidx, const double *e, double *dx, double *dv,
-               double *lam, double *nu, int *n_neg_out) {
+               double *lam, double *nu, int *n_neg_out, double *work) {
   /* Gam's nonzeros, column by column (at most two) */
   int grow[2 * 256];
   double gval[2 * 256];
@@ -316,12 +377,8 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
   size_t nas = (size_t)na * ns;
   /* stored: P, p, Pi for knots 0 .. K; E, e, rinv, L^-1, V^T, D, V^T's shape for stages */
-  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
-  size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
-                 + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
-                 + 2 * (size_t)ns + 64;
-  double *mem = malloc(sizeof(double) * (per_knot * (size_t)(K + 1) + per_stage * (size_t)K
-                                         + tmp_n));
+  /* work: fp_riccati_work(...) doubles, or NULL to allocate (and free) them here */
+  double *mem = work ? work : malloc(sizeof(double) * work_size(K, nx, nf, na, nfx, ns));
   if (!mem) return 4;
   double *Ps = mem, *ps = Ps + nxx * (K + 1), *Pis = ps + (size_t)nx * (K + 1);
   double *Es = Pis + nxf * (K + 1), *es = Es + nfn * K, *rinvs = es + (size_t)nf * K;
@@ -432,7 +489,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     gemm(nf, ns, na, 1.0, Gk, na, 1, SR, ns, 0.0, X, ns, 0);
     /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     memcpy(L, Y, sizeof(double) * nff);
-    if (chol(nf, L)) { ret = 3; goto done; }
+    if (chol(nf, L, ev)) { ret = 3; goto done; }
     tri_inv(nf, L, Li);
     gemm(nf, nf, nf, 1.0, W, nf, 1, L, nf, 0.0, B1, nf, 0);
     gemm(nf, nf, nf, 1.0, L, 1, nf, B1, nf, 0.0, Mw, nf, OP_A_UPPER | C_LOWER);
@@ -440,7 +497,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     memcpy(Zc, Mw, sizeof(double) * nff);
     for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
     int neg = 0;
-    if (chol(nf, Zc) == 0) {
+    if (chol(nf, Zc, ev) == 0) {
       double dmin = INFINITY, dmax = 0.0;
       for (int i = 0; i < nf; i++) {
         double d = Zc[IDX(i, i, nf)] * Zc[IDX(i, i, nf)];
@@ -510,12 +567,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       double w = vf[f];
       for (int j = 0; j < ns; j++) vs[j] -= xf[j] * w;
     }
-    for (int i = 0; i < nx; i++) vx2[i] = 0.0;
-    for (int f = 0; f < nf; f++) {
-      const double *of = Oc + IDX(f, 0, nx);
-      double w = vf3[f];
-      for (int i = 0; i < nx; i++) vx2[i] += of[i] * w;
-    }
+    gemv_t(nf, nx, Oc, nx, vf3, 0.0, vx2);
     for (int j = 0; j < ns; j++) vx2[scol[j]] += vs[j];
     at_x(nx, bs, 1, Ak, vx, 1, pk, 1);
     const double *qk = q + (size_t)nx * k;
@@ -565,17 +617,10 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
          Xi = L^-T (I - V D V^T) L^-1 */
       const double *rk = r + (size_t)na * k, *ScTk = ScTs + nas * k;
-      for (int a = 0; a < na; a++) va[a] = rk[a];
-      for (int j = 0; j < ns; j++) {
-        const double *sj = ScTk + IDX(j, 0, na);
-        double w = dxk[scol[j]];
-        for (int a = 0; a < na; a++) va[a] += sj[a] * w;
-      }
-      for (int f = 0; f < nf; f++) {
-        const double *gf = Gk + IDX(f, 0, na);
-        double w = vf[f];
-        for (int a = 0; a < na; a++) va[a] += gf[a] * w;
-      }
+      memcpy(va, rk, sizeof(double) * (size_t)na);
+      for (int j = 0; j < ns; j++) vs[j] = dxk[scol[j]];
+      gemv_t(ns, na, ScTk, na, vs, 1.0, va);
+      gemv_t(nf, na, Gk, na, vf, 1.0, va);
       for (int a = 0; a < na; a++) va[a] *= rinv[a];
       for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
       int lower = vlow[k] != 0.0;
@@ -585,12 +630,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
       for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
       trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
-      for (int a = 0; a < na; a++) dvk[a] = 0.0;
-      for (int f = 0; f < nf; f++) {
-        const double *gf = Gk + IDX(f, 0, na);
-        double w = vf2[f];
-        for (int a = 0; a < na; a++) dvk[a] += gf[a] * w;
-      }
+      gemv_t(nf, na, Gk, na, vf2, 0.0, dvk);
       for (int a = 0; a < na; a++) dvk[a] = rinv[a] * dvk[a] - va[a];
       /* dx+ = A dx + Gam G dv + c */
       for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
@@ -607,11 +647,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       const double *Pn = Ps + nxx * (k + 1);
       double *lk = lam + (size_t)nx * k;
       for (int i = 0; i < nx; i++) lk[i] = ps[IDX(k + 1, i, nx)] + vx[i];
-      for (int j = 0; j < nx; j++) {  /* P is symmetric: its rows are its columns */
-        const double *pj = Pn + IDX(j, 0, nx);
-        double w = dx1[j];
-        for (int i = 0; i < nx; i++) lk[i] += pj[i] * w;
-      }
+      gemv_t(nx, nx, Pn, nx, dx1, 1.0, lk); /* P is symmetric: its rows are its columns */
     }
     if (pass == 0) {
       /* nu = Psi^-1 (dx_K[fixed] - e) */
@@ -640,6 +676,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
 done:
   n_neg_out[0] = n_neg;
   n_neg_out[1] = psi_neg;
-  free(mem);
+  if (!work) free(mem);
   return ret;
 }

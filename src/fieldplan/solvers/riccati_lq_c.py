@@ -21,7 +21,7 @@ from .compiled import CompiledLibrary, build_cached, cache_dir, shape_key, which
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 2
+VERSION = 3
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
@@ -70,14 +70,24 @@ class CompiledLq:
     :class:`~fieldplan.solvers.riccati_lq.InertiaError` as the reference does).
 
     ``block``: the size of the step Jacobian's diagonal blocks (``2 D``); ``s_cols``: the
-    state columns in which the command-state curvature may be nonzero (the positions)."""
+    state columns in which the command-state curvature may be nonzero (the positions).
+
+    The recursion's workspace (tens of megabytes for sixteen balls) is kept between calls
+    of the same sizes, so an instance is not to be called from two threads at once."""
 
     def __init__(self, path: Path, block: int, s_cols: np.ndarray) -> None:
         self.lib = ctypes.CDLL(str(path))
         fn = self.lib.fp_riccati
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I]
+        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I, _D]
         self._fn = fn
+        # a library of an earlier VERSION (the benchmark's --before) has no workspace
+        # argument: it allocates its own and ignores the extra NULL one
+        self._work_size = getattr(self.lib, "fp_riccati_work", None)
+        if self._work_size is not None:
+            self._work_size.restype = ctypes.c_long
+            self._work_size.argtypes = [ctypes.c_int] * 6
+        self._work = np.zeros(0)
         self.block = int(block)
         self.s_cols = np.ascontiguousarray(s_cols, dtype=np.int32)
 
@@ -91,10 +101,16 @@ class CompiledLq:
         lam, nu = np.zeros((n_st, nx)), np.zeros(len(fidx))
         neg = np.zeros(2, dtype=np.int32)
         ptr: Any = lambda a: a.ctypes.data_as(_D)  # noqa: E731
+        work = None
+        if self._work_size is not None:
+            need = int(self._work_size(n_st, nx, nf, na, len(fidx), len(self.s_cols)))
+            if self._work.size < need:
+                self._work = np.empty(need)
+            work = ptr(self._work)
         ret = self._fn(n_st, nx, nf, na, len(fidx), self.block, len(self.s_cols),
                        self.s_cols.ctypes.data_as(_I), *[ptr(a) for a in ins],
                        fidx.ctypes.data_as(_I), ptr(e), ptr(dx), ptr(dv), ptr(lam), ptr(nu),
-                       neg.ctypes.data_as(_I))
+                       neg.ctypes.data_as(_I), work)
         if ret == 4:
             raise MemoryError("the Riccati recursion could not allocate its workspace")
         if ret != 0:
