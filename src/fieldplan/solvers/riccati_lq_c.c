@@ -35,6 +35,30 @@ static inline v4d LOAD(const double *p) {
 }
 static inline void STORE(double *p, v4d v) { memcpy(p, &v, sizeof v); }
 
+/* x . y, in four lanes of four (a fixed order: the result does not depend on alignment) */
+static double dot(int n, const double *x, const double *y) {
+  int j = 0;
+  double s = 0.0;
+  if (n >= 16) {
+    v4d s0 = {0}, s1 = {0}, s2 = {0}, s3 = {0};
+    for (; j + 16 <= n; j += 16) {
+      s0 += LOAD(x + j) * LOAD(y + j);
+      s1 += LOAD(x + j + 4) * LOAD(y + j + 4);
+      s2 += LOAD(x + j + 8) * LOAD(y + j + 8);
+      s3 += LOAD(x + j + 12) * LOAD(y + j + 12);
+    }
+    v4d u = (s0 + s1) + (s2 + s3);
+    s = (u[0] + u[1]) + (u[2] + u[3]);
+  }
+  if (j + 4 <= n) {
+    v4d s0 = {0};
+    for (; j + 4 <= n; j += 4) s0 += LOAD(x + j) * LOAD(y + j);
+    s += (s0[0] + s0[1]) + (s0[2] + s0[3]);
+  }
+  for (; j < n; j++) s += x[j] * y[j];
+  return s;
+}
+
 #define OP_A_LOWER 1 /* op(A) is lower triangular (its other entries are zero) */
 #define OP_A_UPPER 2 /* op(A) is upper triangular */
 #define C_LOWER 4    /* only C's lower triangle is wanted (the rest may be left wrong) */
@@ -92,6 +116,51 @@ static void gemm(int m, int n, int k, double alpha, const double *restrict A, in
         for (int l = l0; l < l1; l++) s += ai[(size_t)l * sal] * B[IDX(l, j, ldb)];
         ci[j] = beta == 0.0 ? alpha * s : beta * ci[j] + alpha * s;
       }
+    }
+  }
+}
+
+/* C = alpha A B^T (+ C when beta == 1) for row-major A (m x k), B (n x k): 4 x 4 blocks of
+   C from dot products along the contiguous k (no transposed copy of either is needed);
+   lower: only C's lower triangle (blocks on the diagonal are computed whole). */
+static void gemm_nt(int m, int n, int k, double alpha, const double *restrict A, int lda,
+                    const double *restrict B, int ldb, double beta, double *restrict C,
+                    int ldc, int lower) {
+  int k4 = k & ~3;
+  for (int i0 = 0; i0 < m; i0 += 4) {
+    int mr = m - i0 < 4 ? m - i0 : 4;
+    int jend = lower ? (i0 + mr < n ? i0 + mr : n) : n;
+    for (int j0 = 0; j0 < jend; j0 += 4) {
+      int nr = n - j0 < 4 ? n - j0 : 4;
+      if (mr == 4 && nr == 4) {
+        const double *a0 = A + IDX(i0, 0, lda), *a1 = a0 + lda, *a2 = a1 + lda, *a3 = a2 + lda;
+        const double *b0 = B + IDX(j0, 0, ldb), *b1 = b0 + ldb, *b2 = b1 + ldb, *b3 = b2 + ldb;
+        v4d c[16] = {{0}};
+        for (int l = 0; l < k4; l += 4) {
+          v4d x0 = LOAD(a0 + l), x1 = LOAD(a1 + l), x2 = LOAD(a2 + l), x3 = LOAD(a3 + l);
+          v4d y0 = LOAD(b0 + l), y1 = LOAD(b1 + l), y2 = LOAD(b2 + l), y3 = LOAD(b3 + l);
+          c[0] += x0 * y0; c[1] += x0 * y1; c[2] += x0 * y2; c[3] += x0 * y3;
+          c[4] += x1 * y0; c[5] += x1 * y1; c[6] += x1 * y2; c[7] += x1 * y3;
+          c[8] += x2 * y0; c[9] += x2 * y1; c[10] += x2 * y2; c[11] += x2 * y3;
+          c[12] += x3 * y0; c[13] += x3 * y1; c[14] += x3 * y2; c[15] += x3 * y3;
+        }
+        const double *as[4] = {a0, a1, a2, a3}, *bs[4] = {b0, b1, b2, b3};
+        for (int ii = 0; ii < 4; ii++)
+          for (int jj = 0; jj < 4; jj++) {
+            v4d u = c[4 * ii + jj];
+            double sum = (u[0] + u[1]) + (u[2] + u[3]);
+            for (int l = k4; l < k; l++) sum += as[ii][l] * bs[jj][l];
+            double *ci = C + IDX(i0 + ii, j0 + jj, ldc);
+            *ci = beta == 0.0 ? alpha * sum : *ci + alpha * sum;
+          }
+        continue;
+      }
+      for (int ii = 0; ii < mr; ii++)
+        for (int jj = 0; jj < nr; jj++) {
+          double sum = dot(k, A + IDX(i0 + ii, 0, lda), B + IDX(j0 + jj, 0, ldb));
+          double *ci = C + IDX(i0 + ii, j0 + jj, ldc);
+          *ci = beta == 0.0 ? alpha * sum : *ci + alpha * sum;
+        }
     }
   }
 }
@@ -226,8 +295,20 @@ static int sym_inverse(int n, double *a, double *inv, double *tmp) {
 
 
 /* out (nx x m) = A_k^T X (X nx x m), A block diagonal with blocks of bs */
-static void at_x(int nx, int bs, int m, const double *A, const double *X, int ldx,
-                 double *out, int ldo) {
+static void at_x(int nx, int bs, int m, const double *restrict A, const double *restrict X,
+                 int ldx, double *restrict out, int ldo) {
+  if (bs == 4) { /* each output row in one pass: the block's four rows of X at once */
+    for (int b0 = 0; b0 < nx; b0 += 4) {
+      const double *x0 = X + IDX(b0, 0, ldx), *x1 = x0 + ldx, *x2 = x1 + ldx, *x3 = x2 + ldx;
+      for (int i = b0; i < b0 + 4; i++) {
+        double a0 = A[IDX(b0, i, nx)], a1 = A[IDX(b0 + 1, i, nx)];
+        double a2 = A[IDX(b0 + 2, i, nx)], a3 = A[IDX(b0 + 3, i, nx)];
+        double *oi = out + IDX(i, 0, ldo);
+        for (int j = 0; j < m; j++) oi[j] = (a0 * x0[j] + a1 * x1[j]) + (a2 * x2[j] + a3 * x3[j]);
+      }
+    }
+    return;
+  }
   for (int b0 = 0; b0 < nx; b0 += bs)
     for (int i = b0; i < b0 + bs; i++) {
       double *oi = out + IDX(i, 0, ldo);
@@ -268,34 +349,10 @@ static void x_a(int nx, int bs, int m, const double *X, int ldx, const double *A
   }
 }
 
-/* x . y, in four lanes of four (a fixed order: the result does not depend on alignment) */
-static double dot(int n, const double *x, const double *y) {
-  int j = 0;
-  double s = 0.0;
-  if (n >= 16) {
-    v4d s0 = {0}, s1 = {0}, s2 = {0}, s3 = {0};
-    for (; j + 16 <= n; j += 16) {
-      s0 += LOAD(x + j) * LOAD(y + j);
-      s1 += LOAD(x + j + 4) * LOAD(y + j + 4);
-      s2 += LOAD(x + j + 8) * LOAD(y + j + 8);
-      s3 += LOAD(x + j + 12) * LOAD(y + j + 12);
-    }
-    v4d u = (s0 + s1) + (s2 + s3);
-    s = (u[0] + u[1]) + (u[2] + u[3]);
-  }
-  if (j + 4 <= n) {
-    v4d s0 = {0};
-    for (; j + 4 <= n; j += 4) s0 += LOAD(x + j) * LOAD(y + j);
-    s += (s0[0] + s0[1]) + (s0[2] + s0[3]);
-  }
-  for (; j < n; j++) s += x[j] * y[j];
-  return s;
-}
-
 /* y (n) = beta y + sum_{i < m} w[i] A[i, :] (A m x n row-major): the rows are added four at
    a time, so that y is loaded and stored once per four rows */
-static void gemv_t(int m, int n, const double *A, int lda, const double *w, double beta,
-                   double *y) {
+static void gemv_t(int m, int n, const double *restrict A, int lda, const double *restrict w,
+                   double beta, double *restrict y) {
   if (beta == 0.0) memset(y, 0, sizeof(double) * (size_t)n);
   else if (beta != 1.0) for (int j = 0; j < n; j++) y[j] *= beta;
   int i = 0;
@@ -396,9 +453,9 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *B1 = t; t += nff;
   double *Mw = t; t += nff;
   double *Zc = t; t += nff;
-  double *GRt = t; t += (size_t)nf * na; /* R^-1 G^T (na x nf) */
-  double *Sc = t; t += nas;             /* S's position columns (na x ns) */
-  double *SR = t; t += nas;             /* R^-1 Sc */
+  double *GRt = t; t += (size_t)nf * na; /* G R^-1 (nf x na) */
+  t += nas;
+  double *SR = t; t += nas;             /* Sc^T R^-1 (ns x na) */
   double *X = t; t += nfs;              /* G R^-1 Sc (nf x ns) */
   double *Xt = t; t += nfs;             /* L^-1 X */
   double *Hs = t; t += (size_t)ns * ns;
@@ -473,20 +530,30 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     }
     /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
     for (int f = 0; f < nf; f++)
-      for (int a = 0; a < na; a++) GRt[IDX(a, f, nf)] = Gk[IDX(f, a, na)] * rinv[a];
+      for (int a = 0; a < na; a++) GRt[IDX(f, a, na)] = Gk[IDX(f, a, na)] * rinv[a];
     double *ScTk = ScTs + nas * k;
-    for (int a = 0; a < na; a++) {
+    int a4 = na & ~3;
+    for (int a = 0; a < a4; a += 4) { /* four commands at once: four contiguous stores */
+      const double *s0 = Sk + IDX(a, 0, nx), *s1 = s0 + nx, *s2 = s1 + nx, *s3 = s2 + nx;
+      v4d ri = LOAD(rinv + a);
+      for (int j = 0; j < ns; j++) {
+        int cj = scol[j];
+        v4d v = {s0[cj], s1[cj], s2[cj], s3[cj]};
+        STORE(ScTk + IDX(j, a, na), v);
+        STORE(SR + IDX(j, a, na), v * ri);
+      }
+    }
+    for (int a = a4; a < na; a++) {
       const double *sa = Sk + IDX(a, 0, nx);
       for (int j = 0; j < ns; j++) {
         double s = sa[scol[j]];
-        Sc[IDX(a, j, ns)] = s;
         ScTk[IDX(j, a, na)] = s;
-        SR[IDX(a, j, ns)] = s * rinv[a];
+        SR[IDX(j, a, na)] = s * rinv[a];
       }
     }
-    gemm(nf, nf, na, 1.0, Gk, na, 1, GRt, nf, 0.0, Y, nf, C_LOWER);
+    gemm_nt(nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
     mirror(nf, Y, nf);
-    gemm(nf, ns, na, 1.0, Gk, na, 1, SR, ns, 0.0, X, ns, 0);
+    gemm_nt(nf, ns, na, 1.0, Gk, na, SR, na, 0.0, X, ns, 0);
     /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     memcpy(L, Y, sizeof(double) * nff);
     if (chol(nf, L, ev)) { ret = 3; goto done; }
@@ -526,7 +593,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     int vflag = vlow[k] != 0.0 ? OP_A_LOWER : 0;
     /* Xt = L^-1 X;  Hs = Sc^T R^-1 Sc - Xt^T Xt  (ns x ns, lower) */
     gemm(nf, ns, nf, 1.0, Li, nf, 1, X, ns, 0.0, Xt, ns, OP_A_LOWER);
-    gemm(ns, ns, na, 1.0, Sc, 1, ns, SR, ns, 0.0, Hs, ns, C_LOWER);
+    gemm_nt(ns, ns, na, 1.0, ScTk, na, SR, na, 0.0, Hs, ns, 1);
     gemm(ns, ns, nf, -1.0, Xt, 1, ns, Xt, ns, 1.0, Hs, ns, C_LOWER);
     /* Ot = L^-1 (X + Y E) = Xt + L^T E;  Oc = V^T Ot;  HO = Oc^T D Oc (lower) */
     gemm(nf, nx, nf, 1.0, L, 1, nf, Ek, nx, 0.0, Ot, nx, OP_A_UPPER);
@@ -541,10 +608,10 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     const double *Qk = Q + nxx * k;
     x_a(nx, bs, nx, Pn, nx, Ak, PAf, nx);
     at_x(nx, bs, nx, Ak, PAf, nx, APA, nx);
+    for (size_t i = 0; i < nxx; i++) APA[i] += Qk[i]; /* Q read in order (from memory) */
     for (int i = 0; i < nx; i++)
       for (int j = 0; j <= i; j++)
-        Pk[IDX(i, j, nx)] = 0.5 * (Qk[IDX(i, j, nx)] + Qk[IDX(j, i, nx)])
-                            + 0.5 * (APA[IDX(i, j, nx)] + APA[IDX(j, i, nx)]) - HO[IDX(i, j, nx)];
+        Pk[IDX(i, j, nx)] = 0.5 * (APA[IDX(i, j, nx)] + APA[IDX(j, i, nx)]) - HO[IDX(i, j, nx)];
     for (int i = 0; i < ns; i++)
       for (int j = 0; j <= i; j++) {
         int a = scol[i], b = scol[j];
