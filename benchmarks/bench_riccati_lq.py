@@ -1,9 +1,10 @@
 """One Newton step of the ``riccati`` method: numpy reference against the compiled recursion.
 
-Builds a random Newton system of the eight-ball sizes (K = 200 stages, 32 states, 16 force
-components, 64 commands, all 32 terminal components held) with the structure the compiled
-recursion assumes (block-diagonal ``A`` with blocks of 4, ``S`` nonzero in the even
-columns, ``Gam`` two nonzeros a column), checks that the compiled step agrees with the
+Builds random Newton systems of the eight-ball sizes (K = 200 stages, 32 states, 16 force
+components, 64 commands, all 32 terminal components held) and of the sixteen-ball ones
+(``--balls 16``: K = 400, 64 states, 32 force components, 144 commands) with the
+structure the compiled recursion assumes (block-diagonal ``A`` with blocks of 4, ``S``
+nonzero in the even columns, ``Gam`` two nonzeros a column), checks that the compiled step agrees with the
 reference, and prints the median milliseconds per call of the numpy reference
 (:func:`fieldplan.solvers.riccati_lq.solve_lq`), of the C source of an earlier revision
 (``--before``, compiled to a temporary library; skipped when git cannot show it) and of the
@@ -12,6 +13,7 @@ current compiled recursion.
 Usage::
 
     python benchmarks/bench_riccati_lq.py [--calls 50] [--before c089cc9] [--seed 0]
+                                          [--balls 8 16]
 """
 
 from __future__ import annotations
@@ -100,27 +102,39 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--before", default="c089cc9",
                     help="git revision whose C recursion to compare ('' to skip)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--balls", type=int, nargs="+", default=[8, 16], choices=[8, 16],
+                    help="problem sizes (eight balls: K=200, 16 forces, 64 commands; "
+                         "sixteen: K=400, 32 forces, 144 commands)")
     args = ap.parse_args(argv)
-    pb = random_problem(args.seed)
+    for balls in args.balls:
+        size = {8: dict(n_st=200, n_obj=8, nf=16, na=64),
+                16: dict(n_st=400, n_obj=16, nf=32, na=144)}[balls]
+        # fewer timed calls of the larger size (each is about twenty times longer)
+        report(random_problem(args.seed, **size), args.before,
+               args.calls if balls == 8 else max(5, args.calls // 5))
+    return 0
+
+
+def report(pb: LqProblem, before: str, calls: int) -> None:
+    """Time the reference, the C source at ``before`` and the current C on ``pb``."""
     s_cols = np.arange(0, pb.A.shape[1], 2)
     ref = solve_lq(pb)
-    rows = [("numpy reference", median_ms(solve_lq, pb, max(3, args.calls // 10)), 0.0)]
+    rows = [("numpy reference", median_ms(solve_lq, pb, max(3, calls // 10)), 0.0)]
     with tempfile.TemporaryDirectory() as tmp:
-        lib = before_library(args.before, Path(tmp)) if args.before else None
+        lib = before_library(before, Path(tmp)) if before else None
         if lib is not None:
             old = CompiledLq(lib, BLOCK, s_cols)
-            ms = median_ms(old, pb, args.calls)
-            rows.append((f"C at {args.before}", ms, worst(ref, old(pb))))
-        elif args.before:
-            print(f"(no C source at revision {args.before}: skipped)", file=sys.stderr)
+            ms = median_ms(old, pb, calls)
+            rows.append((f"C at {before}", ms, worst(ref, old(pb))))
+        elif before:
+            print(f"(no C source at revision {before}: skipped)", file=sys.stderr)
         new = CompiledLq(riccati_library().path, BLOCK, s_cols)
-        rows.append(("C now", median_ms(new, pb, args.calls), worst(ref, new(pb))))
+        rows.append(("C now", median_ms(new, pb, calls), worst(ref, new(pb))))
     n_st, nx = pb.c.shape
     print(f"K={n_st} nx={nx} nf={pb.gam.shape[1]} na={pb.R.shape[1]} nfx={int(pb.fixed.sum())}")
     print(f"{'':18s} {'ms/call':>9s} {'max rel. diff to reference':>28s}")
     for name, ms, err in rows:
         print(f"{name:18s} {ms:9.2f} {err:28.1e}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -175,3 +175,29 @@ def test_compiled_recursion_stops_once_inertia_is_lost(n_fixed: int, tmp_path,
             continue
         lq(pb)
     assert stopped > 0
+
+
+def test_compiled_recursion_workspace_is_reused_across_sizes(tmp_path, monkeypatch) -> None:
+    """One instance, kept workspace: calls on a larger, then a smaller, then the larger
+    problem again give the reference's answers, and repeated calls the same bits."""
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    rng = np.random.default_rng(7)
+    small = _block_problem(rng, 3)
+    pb = _random_problem(rng, n_st=30, nx=8, nf=4, na=11, n_fixed=8, convex=True)
+    mask = np.kron(np.eye(2), np.ones((4, 4))).astype(bool)
+    A, S = pb.A.copy(), pb.S.copy()
+    A[:, ~mask] = 0.0
+    S[:, :, 1::2] = 0.0
+    large = LqProblem(pb.Q, pb.q, S, pb.R, pb.r, A, pb.G, pb.c, small.gam, pb.fixed, pb.e)
+    first = lq(large)
+    for prob in (small, large):
+        ref, got = solve_lq(prob), lq(prob)
+        for name in ("dx", "dv", "lam", "nu"):
+            a, b = getattr(ref, name), getattr(got, name)
+            assert np.all(np.abs(a - b) <= 1e-9 * (1 + np.abs(a))), name
+    again = lq(large)
+    for name in ("dx", "dv", "lam", "nu"):
+        assert np.array_equal(getattr(first, name), getattr(again, name)), name
