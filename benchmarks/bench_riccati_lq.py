@@ -4,8 +4,8 @@ Builds random Newton systems of the eight-ball sizes (K = 200 stages, 32 states,
 components, 64 commands, all 32 terminal components held) and of the sixteen-ball ones
 (``--balls 16``: K = 400, 64 states, 32 force components, 144 commands) with the
 structure the compiled recursion assumes (block-diagonal ``A`` with blocks of 4, ``S``
-nonzero in the even columns, ``Gam`` two nonzeros a column), checks that the compiled step agrees with the
-reference, and prints the median milliseconds per call of the numpy reference
+nonzero in the even columns, ``Gam`` two nonzeros a column), checks that the compiled step
+agrees with the reference, and prints the median milliseconds per call of the numpy reference
 (:func:`fieldplan.solvers.riccati_lq.solve_lq`), of the C source of an earlier revision
 (``--before``, compiled to a temporary library; skipped when git cannot show it) and of the
 current compiled recursion.
