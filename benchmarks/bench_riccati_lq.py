@@ -41,8 +41,11 @@ BLOCK = 4
 
 
 def random_problem(seed: int, n_st: int = 200, n_obj: int = 8, nf: int = 16,
-                   na: int = 64) -> LqProblem:
-    """A convex Newton system of the given sizes with the compiled recursion's structure."""
+                   na: int = 64, spread: bool = False) -> LqProblem:
+    """A convex Newton system of the given sizes with the compiled recursion's structure.
+
+    ``spread``: each force component acts on two states of its own (so that every block of
+    ``A`` is actuated and the terminal rows are solvable) instead of two random ones."""
     rng = np.random.default_rng(seed)
     nx = BLOCK * n_obj
 
@@ -57,7 +60,8 @@ def random_problem(seed: int, n_st: int = 200, n_obj: int = 8, nf: int = 16,
     S[:, :, 1::2] = 0.0
     gam = np.zeros((nx, nf))
     for f in range(nf):
-        rows = rng.choice(nx, 2, replace=False)
+        rows = (np.array([2 * f, 2 * f + 1]) % nx if spread
+                else rng.choice(nx, 2, replace=False))
         gam[rows, f] = rng.uniform(0.5, 1.5, 2)
     return LqProblem(
         Q=np.stack([sym(nx) for _ in range(n_st + 1)]), q=rng.normal(size=(n_st + 1, nx)),
@@ -107,10 +111,10 @@ def main(argv: list[str] | None = None) -> int:
                          "sixteen: K=400, 32 forces, 144 commands)")
     args = ap.parse_args(argv)
     for balls in args.balls:
-        size = {8: dict(n_st=200, n_obj=8, nf=16, na=64),
-                16: dict(n_st=400, n_obj=16, nf=32, na=144)}[balls]
+        pb = (random_problem(args.seed) if balls == 8 else
+              random_problem(args.seed, n_st=400, n_obj=16, nf=32, na=144, spread=True))
         # fewer timed calls of the larger size (each is about twenty times longer)
-        report(random_problem(args.seed, **size), args.before,
+        report(pb, args.before,
                args.calls if balls == 8 else max(5, args.calls // 5))
     return 0
 
