@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -252,7 +252,7 @@ def solve_ipm(
     zxl, zxu = start_z("zxl", gxl, bx.has_lo), start_z("zxu", gxu, bx.has_hi)
     zvl, zvu = start_z("zvl", gvl, bv.has_lo), start_z("zvu", gvu, bv.has_hi)
     delta_last = 0.0
-    filt: list[tuple[float, float]] = []
+    filt: _Filter | None = None
 
     def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray]:
         h = ev.step(pt.x[:-1], pt.v) - pt.x[1:]
@@ -270,7 +270,6 @@ def solve_ipm(
     it = 0
     h = rc = None
     info: dict[str, Any] = {"mu": [], "delta_w": [], "alpha": [], "soc": 0}
-    theta_max = theta_min = None
     while True:
         te = time.perf_counter()
         phi, A, G, S, Qd = ev.derivatives(x[:-1], v, lam)
@@ -280,9 +279,8 @@ def solve_ipm(
         J = pr.jac  # (N-1, R, nx)
         times["evaluation"] += time.perf_counter() - te
         theta = theta_of(h, rc)
-        if theta_max is None:
-            theta_max = 1e4 * max(1.0, theta)
-            theta_min = 1e-4 * max(1.0, theta)
+        if filt is None:
+            filt = _Filter(theta)
         # optimality error (IPOPT's scaled E_mu)
         gxl, gxu = bx.gaps(x)
         gvl, gvu = bv.gaps(v)
@@ -326,7 +324,7 @@ def solve_ipm(
         while max(dual_inf / s_d, primal_inf, compl(mu) / s_c) <= opt.kappa_eps * mu \
                 and mu > opt.tol / 10:
             mu = max(opt.tol / 10, min(opt.kappa_mu * mu, mu**opt.theta_mu))
-            filt = []
+            filt.reset()
         tau = max(opt.tau_min, 1.0 - mu)
         info["mu"].append(mu)
         # the Newton system
@@ -392,6 +390,38 @@ def solve_ipm(
                   _max_pos_step(zxu, dzxu, tau, bx.has_hi),
                   _max_pos_step(zvl, dzvl, tau, bv.has_lo),
                   _max_pos_step(zvu, dzvu, tau, bv.has_hi))
+        def second_order_correction(alpha: float, ht: np.ndarray, rct: np.ndarray
+                                    ) -> tuple[_Point, float, float, bool] | None:
+            """IPOPT's second-order correction of a rejected first trial: the step again,
+            with the constraints' right-hand side ``alpha c(w) + c(w + alpha d)``
+            (accumulated), up to ``max_soc`` times while the violation falls."""
+            assert filt is not None
+            c_h, c_r = alpha * h + ht, alpha * rc + rct
+            th_old = theta_of(ht, rct)
+            for _ in range(opt.max_soc):
+                # the slack rows enter the condensed gradient as -J^T (mu / s - Sigma_s rc)
+                q2 = pb.q.copy()
+                q2[1:] += np.einsum("kri,kr->ki", J, sig_s * (c_r - rc))
+                try:
+                    st2 = lq(replace(pb, q=q2, c=c_h))
+                except InertiaError:
+                    return None
+                dx2 = np.where(free_x, st2.dx, 0.0)
+                ds2 = np.einsum("kri,ki->kr", J, dx2[1:]) + c_r
+                a_soc = min(bx.max_step(x, dx2, tau), bv.max_step(v, st2.dv, tau),
+                            _max_pos_step(s, ds2, tau))
+                trial = _Point(x + a_soc * dx2, v + a_soc * st2.dv, s + a_soc * ds2)
+                ht2, rct2 = constraint_parts(trial)
+                th_t, ph_t = theta_of(ht2, rct2), phi_of(trial, mu)
+                ok, f_type = filt.acceptable(theta, phi, th_t, ph_t, alpha, grad_phi)
+                if ok:
+                    return trial, th_t, ph_t, f_type
+                if th_t > 0.99 * th_old:
+                    return None
+                th_old = th_t
+                c_h, c_r = a_soc * c_h + ht2, a_soc * c_r + rct2
+            return None
+
         # filter line search
         tls = time.perf_counter()
         cur = _Point(x, v, s)
@@ -411,13 +441,9 @@ def solve_ipm(
             trial = _Point(x + alpha * dxr, v + alpha * dv, s + alpha * ds)
             ht, rct = constraint_parts(trial)
             th_t, ph_t = theta_of(ht, rct), phi_of(trial, mu)
-            ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
-                                     theta_min, filt)
+            ok, f_type = filt.acceptable(theta, phi, th_t, ph_t, alpha, grad_phi)
             if not ok and first and th_t >= theta and opt.max_soc > 0:
-                # second-order correction (IPOPT's): the constraints' values at the trial
-                soc = _soc(lq, pb, ht, rct, h, rc, sig_s, J, free_x, tau, x, v, s, bx, bv, alpha,
-                           opt.max_soc, constraint_parts, theta_of, phi_of, mu, theta, phi,
-                           grad_phi, theta_max, theta_min, filt)
+                soc = second_order_correction(alpha, ht, rct)
                 if soc is not None:
                     trial, th_t, ph_t, f_type = soc
                     info["soc"] += 1
@@ -433,7 +459,7 @@ def solve_ipm(
             break
         trial, f_type, th_t, ph_t = accepted
         if not f_type:
-            filt.append(((1 - 1e-5) * theta, phi - 1e-8 * theta))
+            filt.augment(theta, phi)
         info["alpha"].append(alpha)
         x, v, s = trial.x, trial.v, trial.s
         lam = lam + alpha * (step.lam - lam)
@@ -457,56 +483,35 @@ def solve_ipm(
     return IpmResult(x, v, status, it, lam, y, times, info)
 
 
-def _acceptable(theta: float, phi: float, th_t: float, ph_t: float, alpha: float,
-                grad_phi: float, theta_max: float, theta_min: float,
-                filt: list[tuple[float, float]]) -> tuple[bool, bool]:
-    """IPOPT's filter test of a trial point: (accepted, by the Armijo condition)."""
-    if not (math.isfinite(th_t) and math.isfinite(ph_t)) or th_t > theta_max:
-        return False, False
-    for ft, fp in filt:
-        if th_t >= ft and ph_t >= fp:
+class _Filter:
+    """IPOPT's filter: pairs (constraint violation, barrier objective) no trial point may
+    be worse than in both, with the bounds on the violation set from the start's."""
+
+    def __init__(self, theta0: float) -> None:
+        self.theta_max = 1e4 * max(1.0, theta0)
+        self.theta_min = 1e-4 * max(1.0, theta0)
+        self.entries: list[tuple[float, float]] = []
+
+    def reset(self) -> None:
+        """Empty it (a new barrier parameter)."""
+        self.entries = []
+
+    def augment(self, theta: float, phi: float) -> None:
+        """Add the margins of the current point."""
+        self.entries.append(((1 - 1e-5) * theta, phi - 1e-8 * theta))
+
+    def acceptable(self, theta: float, phi: float, th_t: float, ph_t: float, alpha: float,
+                   grad_phi: float) -> tuple[bool, bool]:
+        """A trial point's test: (accepted, by the Armijo condition: an f-type step)."""
+        if not (math.isfinite(th_t) and math.isfinite(ph_t)) or th_t > self.theta_max:
             return False, False
-    switching = grad_phi < 0 and alpha * (-grad_phi) ** 2.3 > theta**1.1
-    if theta <= theta_min and switching:
-        return ph_t <= phi + 1e-8 * alpha * grad_phi, True
-    return th_t <= (1 - 1e-5) * theta or ph_t <= phi - 1e-8 * theta, False
-
-
-def _soc(lq: LqSolver, pb: LqProblem, ht: np.ndarray, rct: np.ndarray, h: np.ndarray,
-         rc: np.ndarray, sig_s: np.ndarray, J: np.ndarray, free_x: np.ndarray, tau: float,
-         x: np.ndarray, v: np.ndarray, s: np.ndarray, bx: _Box, bv: _Box, alpha: float, max_soc: int,
-         parts: Any, theta_of: Any, phi_of: Any, mu: float, theta: float, phi: float,
-         grad_phi: float, theta_max: float, theta_min: float,
-         filt: list[tuple[float, float]]) -> tuple[_Point, float, float, bool] | None:
-    """IPOPT's second-order correction of a rejected first trial: the step again, with the
-    constraints' right-hand side ``alpha c(w) + c(w + alpha d)`` (accumulated)."""
-    c_h, c_r = alpha * h + ht, alpha * rc + rct
-    th_old = theta_of(ht, rct)
-    for _ in range(max_soc):
-        # the slack rows enter the condensed gradient as -J^T (mu / s - Sigma_s rc)
-        q = pb.q.copy()
-        q[1:] += np.einsum("kri,kr->ki", J, sig_s * (c_r - rc))
-        try:
-            step = lq(LqProblem(pb.Q, q, pb.S, pb.R, pb.r, pb.A, pb.G, c_h, pb.gam,
-                                pb.fixed, pb.e))
-        except InertiaError:
-            return None
-        dxr = np.where(free_x, step.dx, 0.0)
-        ds = np.einsum("kri,ki->kr", J, dxr[1:]) + c_r
-        a_soc = min(bx.max_step(x, dxr, tau), bv.max_step(v, step.dv, tau),
-                    _max_pos_step(s, ds, tau))
-        trial = _Point(x + a_soc * dxr, v + a_soc * step.dv, s + a_soc * ds)
-        ht2, rct2 = parts(trial)
-        th_t, ph_t = theta_of(ht2, rct2), phi_of(trial, mu)
-        ok, f_type = _acceptable(theta, phi, th_t, ph_t, alpha, grad_phi, theta_max,
-                                 theta_min, filt)
-        if ok:
-            return trial, th_t, ph_t, f_type
-        if th_t > 0.99 * th_old:
-            return None
-        th_old = th_t
-        c_h, c_r = a_soc * c_h + ht2, a_soc * c_r + rct2
-    return None
+        for ft, fp in self.entries:
+            if th_t >= ft and ph_t >= fp:
+                return False, False
+        switching = grad_phi < 0 and alpha * (-grad_phi) ** 2.3 > theta**1.1
+        if theta <= self.theta_min and switching:
+            return ph_t <= phi + 1e-8 * alpha * grad_phi, True
+        return th_t <= (1 - 1e-5) * theta or ph_t <= phi - 1e-8 * theta, False
 
 
 __all__ = ["IpmOptions", "IpmResult", "solve_ipm"]
