@@ -16,14 +16,19 @@ from __future__ import annotations
 import sys
 import types
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError
-from importlib.metadata import version as _version
 from typing import TYPE_CHECKING, Any
 
-try:
-    __version__ = _version("fieldplan")
-except PackageNotFoundError:  # a source tree that was never installed
-    __version__ = "0+unknown"
+
+def _installed_version() -> str:
+    """The installed distribution's version (``importlib.metadata`` loads only when the
+    version is asked for: it costs a command line ~30 ms)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fieldplan")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "0+unknown"
+
 
 #: Public name -> the module that defines it.
 _WHERE = {
@@ -121,6 +126,9 @@ sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        globals()[name] = value = _installed_version()
+        return value
     where = _WHERE.get(name)
     if where is None:
         raise AttributeError(f"module 'fieldplan' has no attribute {name!r}")
@@ -134,6 +142,7 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see
+    __version__: str
     from .api import (
         Ball,
         PlanOptions,

@@ -10,6 +10,8 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from importlib import import_module
+from typing import Any
 
 # One BLAS / OpenMP thread per process, set before NumPy or CasADi load OpenBLAS: measured
 # on the eight-ball solve on a 2-core machine, OpenBLAS's worker threads (CasADi's MUMPS,
@@ -31,34 +33,87 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand registered."""
-    from . import bench, info, plan_cmds, platform_cmds, robust, track, view
+#: Every subcommand module (in ``fieldplan --help``'s order) with the commands it registers
+#: and their one-line help. A module is imported only when one of its commands runs (its
+#: imports are heavy: ``track`` loads the tracker and SciPy); the other commands are listed
+#: from this table, so that ``fieldplan --help`` and the usage errors read the same.
+#: ``tests/test_cli_lazy.py`` checks the table against the modules' own ``register``.
+COMMANDS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
+    ("plan_cmds", (
+        ("plan", "plan a scenario and write the plan file"),
+        ("check", "validate a scenario file only"),
+        ("show", "summarize a plan file"),
+        ("verify", "re-check a plan independently of the solver"),
+    )),
+    ("track", (("track", "execute a plan in closed loop on the simulated platform"),)),
+    ("robust", (
+        ("generate", "write a random scenario file"),
+        ("sweep", "plan and verify many random scenarios, tabulate the outcomes"),
+    )),
+    ("bench", (("bench", "run a benchmark suite (planning, allocation or replan); see "
+                "benchmarks/README.md"),)),
+    ("info", (("info", "versions and paths in use: CasADi, IPOPT, FATROP, BLASFEO and its "
+               "target, the compile cache"),)),
+    ("view", (("view", "write an interactive HTML view of a plan (and a run)"),)),
+    ("platform_cmds", (
+        ("platform", "a real-time stand-in platform on a socket"),
+        ("execute", "execute a plan in real time against a platform on a socket"),
+        ("calibrate", "fit the field's c, b, a viscous damping and a rolling resistance to "
+         "a recorded run"),
+    )),
+)
 
+
+class _Version(argparse._VersionAction):
+    """``--version``: the installed version, looked up only when asked for."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from .. import __version__
+
+        self.version = f"fieldplan {__version__}"
+        super().__call__(parser, namespace, values, option_string)
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The subcommand named on a command line (its first word that is not an option)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(command: str | None = None, *, every: bool = True) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand registered.
+
+    Parameters
+    ----------
+    command
+        With ``every=False``: the one subcommand to register in full (its module is
+        imported); the others are registered by name and help only, enough for
+        ``fieldplan --help`` and for a usage error. None: every one by name only.
+    every
+        Register every subcommand in full (imports every subcommand module).
+    """
     parser = _Parser(
         prog="fieldplan",
         description="Plan and execute collision-free motions of many objects moved at the "
         "same time by one actuator-shaped field (Magman: steel balls on a coil grid).",
     )
-    from .. import __version__
-
-    parser.add_argument("--version", action="version", version=f"fieldplan {__version__}")
+    parser.add_argument("--version", action=_Version, version="fieldplan")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    plan_cmds.register(sub)
-    track.register(sub)
-    robust.register(sub)
-    bench.register(sub)
-    info.register(sub)
-    view.register(sub)
-    platform_cmds.register(sub)
+    for module, commands in COMMANDS:
+        if every or command in {name for name, _ in commands}:
+            import_module(f"{__name__}.{module}").register(sub)
+        else:
+            for name, help_ in commands:
+                sub.add_parser(name, help=help_)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns (and, as a script, exits with) the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_command_of(words), every=False)
+    args = parser.parse_args(words)
     try:
         code = int(args.func(args))
     except InputError as exc:

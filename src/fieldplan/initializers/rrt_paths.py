@@ -57,7 +57,6 @@ import numpy as np
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
-from scipy.interpolate import make_splprep
 
 from ..errors import FieldplanError
 
@@ -602,6 +601,8 @@ def _smoothed(waypoints: np.ndarray, u: np.ndarray, s: np.ndarray, sigma: float)
     ``sigma`` is the target RMS deviation per object and waypoint. The end points are
     pinned by adding an affine correction that vanishes at the opposite end.
     """
+    from scipy.interpolate import make_splprep  # here: a slow import (SciPy), needed only now
+
     k_pts, m, d = waypoints.shape
     flat = waypoints.reshape(k_pts, m * d)
     k = 3 if k_pts >= 4 else 1

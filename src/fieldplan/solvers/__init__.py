@@ -263,6 +263,10 @@ def prefetch(scenario: Scenario, model: Model, warm: bool = False) -> None:
     """Start loading, in the background, what the backend chosen for ``scenario`` will need
     (a compiled FATROP solver, set up before), so that it loads while the caller computes
     the initial guess; nothing when another backend is chosen or nothing is cached."""
+    names = [b.name for b in BACKENDS]
+    asked = scenario.plan.method
+    if asked != "auto" and (asked not in names or names.index(asked) > names.index("fatrop")):
+        return  # FATROP cannot be chosen (it is before the asked method): import nothing
     from .fatrop import Shape, direct_driver, prefetch_solver
 
     if direct_driver():  # the direct driver loads no CasADi solver: nothing to choose

@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import minimum_filter1d
 
 #: A bound is kept where the guess comes within this fraction of the span between its
 #: lower and upper bound (or of 1 scaled unit, where one side is infinite).
@@ -76,6 +75,8 @@ def screen_bounds(w0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     fraction, window
         See :data:`FRACTION` and :data:`WINDOW`.
     """
+    from scipy.ndimage import minimum_filter1d  # here: a slow import (SciPy), needed only now
+
     lo, hi = lower.copy(), upper.copy()
     dropped = {"lo": np.zeros(len(lower), dtype=bool), "hi": np.zeros(len(lower), dtype=bool)}
     lb, ub, x = lower[states], upper[states], w0[states]
