@@ -66,20 +66,23 @@ def test_backend_contract(backend, tmp_path, monkeypatch):
 def test_auto_picks_the_fastest_that_supports_the_scenario():
     s = small_swap()
     b, why = choose_backend(s)
-    assert b.name == ("fatrop" if backend_named("fatrop").unavailable() is None else "fast")
+    assert b.name == "riccati"
     assert b.name in why
     free = problems.single_ball(horizon="free", knots=21, max_horizon=2.0, time_weight=1.0)
     b, why = choose_backend(free)
     assert b.name == "fast" and "free final time" in why
     b, why = choose_backend(free, "fatrop")  # asked for, cannot: the next one down that can
     assert b.name == "fast" and "fatrop does not handle a free final time" in why
+    cmd = small_swap(hold="command")
+    b, why = choose_backend(cmd)
+    assert b.name == "fast" and "riccati does not handle hold = 'command'" in why
     one = problems.single_ball()
-    b, why = choose_backend(one)  # measured faster with IPOPT: auto passes FATROP over
-    assert b.name == "fast" and "passed over" in why
+    assert choose_backend(one)[0].name == "riccati"
     assert choose_backend(one, "fatrop")[0].name == "fatrop"  # asked for by name: taken
-    many = problems.border_swap(16, grid=(12, 12), horizon=4.0)  # measured: IPOPT faster
+    many = problems.border_swap(16, grid=(12, 12), horizon=4.0)  # measured: IPOPT's optimum
     b, why = choose_backend(many)
-    assert b.name == "fast" and "more than 8 objects" in why
+    assert b.name == "fast" and "riccati passed over for more than 8 objects" in why
+    assert choose_backend(many, "riccati")[0].name == "riccati"
 
 
 # ------------------------------------------------------------------ FATROP
@@ -224,7 +227,7 @@ def test_the_planner_says_once_that_it_uses_the_wheel_copy(tmp_path):
     out = _with_wheel_blasfeo(
         "from fieldplan import problems; from fieldplan.solve import plan_scenario\n"
         "s = problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.05)\n"
-        "p = plan_scenario(s, quiet=False); print('SOLVER', p.solver.name)\n",
+        "p = plan_scenario(s, quiet=False, method='fatrop'); print('SOLVER', p.solver.name)\n",
         tmp_path,
     )
     assert "SOLVER fatrop/fatrop" in out.stdout

@@ -151,6 +151,12 @@ class FatropBackend:
         return build_fatrop(scenario, model)
 
 
+#: ``method = "auto"`` passes the riccati method over above this many objects. Measured
+#: (``benchmarks/results/riccati``): sixteen balls on 12 x 12 coils, N = 401, linear
+#: start: riccati 25 s at cost 3.63, IPOPT (fast) 121 s at cost 2.76 (+31 %).
+RICCATI_MAX_OBJECTS = 8
+
+
 @dataclass(frozen=True)
 class RiccatiBackend:
     """The ``riccati`` method (:mod:`.riccati`)."""
@@ -166,6 +172,9 @@ class RiccatiBackend:
         return None  # numpy stands in for the compiled parts where nothing compiles
 
     def not_preferred(self, scenario: Scenario) -> str | None:
+        if scenario.n_objects > RICCATI_MAX_OBJECTS:
+            return (f"more than {RICCATI_MAX_OBJECTS} objects (its optimum was costlier than "
+                    "IPOPT's there)")
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
@@ -217,7 +226,7 @@ class BaselineBackend(_IpoptBackend):
 
 
 #: Every backend, the fastest first (measured: ``benchmarks/README.md``).
-BACKENDS: tuple[Backend, ...] = (FatropBackend(), RiccatiBackend(), FastBackend(),
+BACKENDS: tuple[Backend, ...] = (RiccatiBackend(), FatropBackend(), FastBackend(),
                                  BaselineBackend())
 
 
