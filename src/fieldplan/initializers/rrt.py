@@ -31,6 +31,41 @@ def path_length(path: JointPath) -> float:
     return float(np.sum(np.linalg.norm(np.diff(w, axis=0), axis=2)))
 
 
+def _pair_slots(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every object, the pairs (indices into :func:`~fieldplan.notation.pair_indices`)
+    it belongs to in ascending order, ``(M, M - 1)``, and its sign in each: ``+1`` as the
+    first object of the pair, ``-1`` as the second."""
+    pairs = pair_indices(m)
+    slots = np.array([[p for p, pair in enumerate(pairs) if o in pair] for o in range(m)])
+    signs = np.array([[1.0 if pairs[p][0] == o else -1.0 for p in row] for o, row in
+                      enumerate(slots)])
+    return slots.reshape(m, m - 1), signs.reshape(m, m - 1)
+
+
+def _pair_sum(push: np.ndarray, slots: np.ndarray, signs: np.ndarray) -> np.ndarray:
+    """Per object, the signed sum of the pair vectors ``push`` ``(R, P, D)``: ``(R, M, D)``.
+
+    The terms are added in ascending pair order, as ``np.einsum("mp,npd->nmd", incidence,
+    push)`` does with the ``+1 / -1 / 0`` incidence matrix (the same floating-point
+    result), without einsum's slow loop over the zeros.
+    """
+    terms = push[:, slots] * signs[None, :, :, None]  # (R, M, M - 1, D)
+    out = terms[:, :, 0].copy()
+    for k in range(1, slots.shape[1]):
+        out += terms[:, :, k]
+    return out
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(x, axis=-1)`` for a short last axis, the same floating-point result
+    (squares added in order), without the slow reduction over a tiny axis."""
+    sq = x * x
+    total = sq[..., 0].copy()
+    for k in range(1, x.shape[-1]):
+        total += sq[..., k]
+    return np.sqrt(total)
+
+
 def straighten_paths(
     scenario: Scenario,
     positions: np.ndarray,
@@ -62,28 +97,34 @@ def straighten_paths(
     need0 = r[ka] + r[kb] + scenario.plan.safety_margin
     need = need0 * (1.0 + STRAIGHTEN_CLEARANCE)
     max_move = 0.1 * float(need0.min())
-    incidence = np.zeros((m, len(pairs)))  # +1 for the first object of a pair, -1 for the other
-    incidence[ka, np.arange(len(pairs))] = 1.0
-    incidence[kb, np.arange(len(pairs))] = -1.0
+    slots, signs = _pair_slots(m)
+
+    interior = np.arange(1, n - 1)
 
     def project(p: np.ndarray) -> np.ndarray:
+        # Only the knots with a pair too close move in a sweep, so the next sweep need
+        # only look at those: the others are unchanged and stay clear.
+        rows = interior
         for _ in range(sweeps):
-            diff = p[1:-1, ka] - p[1:-1, kb]  # (N-2, P, D)
-            dist = np.linalg.norm(diff, axis=-1)
+            q = p[rows]
+            diff = q[:, ka] - q[:, kb]  # (rows, P, D)
+            dist = _norm(diff)
             short = np.maximum(need[None] - dist, 0.0)
-            if not short.any():
+            hit = short.any(axis=1)
+            if not hit.any():
                 break
-            unit = diff / np.maximum(dist, 1e-12)[..., None]
-            push = 0.5 * short[..., None] * unit
-            delta = np.einsum("mp,npd->nmd", incidence, push)
-            p[1:-1] = np.clip(p[1:-1] + delta, lo[None], hi[None])
+            rows = rows[hit]
+            unit = diff[hit] / np.maximum(dist[hit], 1e-12)[..., None]
+            push = 0.5 * short[hit][..., None] * unit
+            delta = _pair_sum(push, slots, signs)
+            p[rows] = np.clip(q[hit] + delta, lo[None], hi[None])
         return p
 
     p = project(positions.copy())
     for _ in range(iterations):
         move = step * (line - p)
         move[1:-1] = 0.5 * move[1:-1] + 0.25 * (move[:-2] + move[2:])
-        length = np.linalg.norm(move, axis=-1, keepdims=True)
+        length = _norm(move)[..., None]
         move *= np.minimum(1.0, max_move / np.maximum(length, 1e-15))
         cand = p + move
         cand[1:-1] = 0.5 * cand[1:-1] + 0.25 * (cand[:-2] + cand[2:])

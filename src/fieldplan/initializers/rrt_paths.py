@@ -187,6 +187,14 @@ class _Geometry:
             return False
         return self.obstacles_ok(p)
 
+    def configs_ok(self, p: np.ndarray, extra: float = 0.0) -> bool:
+        """Whether every configuration of ``p`` ``(S, M, D)`` passes :meth:`config_ok`."""
+        if not ((p >= self.lower).all() and (p <= self.upper).all()):  # NaN: invalid
+            return False
+        if self.required.size and not (self.pair_distances(p) >= self.required + extra).all():
+            return False
+        return not self.obstacles or all(self.obstacles_ok(q) for q in p)
+
     def explain(self, p: np.ndarray, what: str) -> str | None:
         """Plain-words description of what is wrong with a configuration, or None."""
         problems = []
@@ -283,31 +291,110 @@ class _Geometry:
 # ------------------------------------------------------------------------------- OMPL
 
 
-class _ExactMotionValidator(ob.MotionValidator):
-    """OMPL motion validator that delegates to :meth:`_Geometry.motion_ok`."""
+class _PlannerChecks:
+    """The validity tests the OMPL callbacks run, on flat states, with little overhead.
+
+    They decide exactly as :meth:`_Geometry.config_ok` and :meth:`_Geometry.motion_ok` do
+    (the same floating-point operations in the same order, so bit-identical plans), but
+    work on flat ``(M * D,)`` states with precomputed index and threshold arrays, and
+    check both end states and the motion between them in one vectorized pass. Planned
+    states must clear the constraint by ``geometry.extra``; the start and the goal
+    themselves are accepted as they are (they were verified against the exact constraint).
+    """
 
     def __init__(
-        self,
-        si: ob.SpaceInformation,
-        geometry: _Geometry,
-        state_ok: Callable[[np.ndarray], bool],
-        step: float,
+        self, geometry: _Geometry, start: np.ndarray, goal: np.ndarray, step: float
     ) -> None:
+        m, d = geometry.m, geometry.d
+        self.geometry = geometry
+        self.n = m * d
+        self.shape = (m, d)
+        self.p = int(geometry.required.size)
+        self.lower = np.ascontiguousarray(geometry.lower, dtype=float).ravel()
+        self.upper = np.ascontiguousarray(geometry.upper, dtype=float).ravel()
+        self.start = np.ascontiguousarray(start, dtype=float).ravel()
+        self.goal = np.ascontiguousarray(goal, dtype=float).ravel()
+        flat = np.arange(self.n).reshape(m, d)
+        # q[fi] - q[fj], viewed as (P, D), is p[i, :] - p[j, :] of the (M, D) configuration
+        self.fi = flat[geometry.i].ravel()
+        self.fj = flat[geometry.j].ravel()
+        self.thresh = geometry.required + geometry.extra
+        self.obstacles = bool(geometry.obstacles)
+        self.step = step
+
+    def _exempt(self, q: np.ndarray) -> bool:
+        """Whether the flat state is the start or the goal."""
+        return bool((q == self.start).all() or (q == self.goal).all())
+
+    def state_ok(self, q: np.ndarray) -> bool:
+        """Validity of one flat state ``(M * D,)`` (``state_ok`` of the planner)."""
+        if (q >= self.lower).all() and (q <= self.upper).all():  # NaN: invalid
+            if self.p:
+                diff = (q[self.fi] - q[self.fj]).reshape(self.p, -1)
+                ok = bool((np.sqrt(np.einsum("...d,...d->...", diff, diff)) >= self.thresh).all())
+            else:
+                ok = True
+            if ok and (not self.obstacles or self.geometry.obstacles_ok(q.reshape(self.shape))):
+                return True
+        return self._exempt(q)
+
+    def motion_ok(self, q: np.ndarray) -> bool:
+        """Validity of both states ``q[0]``, ``q[1]`` (flat) and the straight motion between.
+
+        The same decision as ``state_ok(q[0]) and state_ok(q[1]) and
+        geometry.motion_ok(q[0], q[1], step)`` with the states reshaped to ``(M, D)``.
+        """
+        geometry = self.geometry
+        inside: np.ndarray = ((q >= self.lower) & (q <= self.upper)).all(axis=1)
+        if self.p:
+            x = (q[:, self.fi] - q[:, self.fj]).reshape(2, self.p, -1)
+            dist = np.sqrt(np.einsum("...d,...d->...", x, x))
+            clear: np.ndarray = (dist >= self.thresh).all(axis=1)
+        else:
+            clear = inside
+        for k in (0, 1):
+            if not (
+                (inside[k] and clear[k])
+                and (not self.obstacles or geometry.obstacles_ok(q[k].reshape(self.shape)))
+            ) and not self._exempt(q[k]):
+                return False
+        if self.p:
+            # _Geometry.segment_min_distances, for one segment
+            a = x[0]
+            b = x[1] - a
+            bb = np.einsum("...d,...d->...", b, b)
+            ab = np.einsum("...d,...d->...", a, b)
+            pos = bb > 0.0
+            t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
+            c = a + np.clip(t, 0.0, 1.0)[:, None] * b
+            dmin = np.sqrt(np.einsum("...d,...d->...", c, c))
+            if not (dmin >= np.minimum(self.thresh, np.minimum(dist[0], dist[1]))).all():
+                return False
+        if self.obstacles:
+            p0, p1 = q[0].reshape(self.shape), q[1].reshape(self.shape)
+            n = max(1, math.ceil(float(np.linalg.norm(p1 - p0)) / self.step))
+            for t_k in np.arange(1, n) / n:
+                if not geometry.obstacles_ok(p0 + t_k * (p1 - p0)):
+                    return False
+        return True
+
+
+
+class _ExactMotionValidator(ob.MotionValidator):
+    """OMPL motion validator: both states and the straight motion between them, exactly
+    (:meth:`_PlannerChecks.motion_ok`)."""
+
+    def __init__(self, si: ob.SpaceInformation, checks: _PlannerChecks) -> None:
         super().__init__(si)
-        self._geometry = geometry
-        self._state_ok = state_ok
-        self._step = step
-        self._n = geometry.m * geometry.d
+        self._motion_ok = checks.motion_ok
+        self._range = range(checks.n)
 
     def checkMotion(self, s1: ob.State, s2: ob.State) -> bool:  # noqa: N802 (OMPL API)
-        q0 = np.fromiter((s1[i] for i in range(self._n)), float, self._n)
-        q1 = np.fromiter((s2[i] for i in range(self._n)), float, self._n)
         # OMPL only promises that s1 is valid; s2 may never have been checked (without
-        # this, simplified paths were seen to contain colliding vertices).
-        if not (self._state_ok(q0) and self._state_ok(q1)):
-            return False
-        shape = (self._geometry.m, self._geometry.d)
-        return bool(self._geometry.motion_ok(q0.reshape(shape), q1.reshape(shape), self._step))
+        # checking it, simplified paths were seen to contain colliding vertices).
+        r = self._range
+        q = np.array((list(map(s1.__getitem__, r)), list(map(s2.__getitem__, r))), float)
+        return self._motion_ok(q)
 
 
 class _LogSilencer:
@@ -356,18 +443,15 @@ def _run_ompl(
     start_flat = starts.ravel()
     goal_flat = goals.ravel()
 
-    def state_ok(q: np.ndarray) -> bool:
-        if geometry.config_ok(q.reshape(m, d), geometry.extra):
-            return True
-        # start and goal were verified against the exact constraint already
-        return bool(np.array_equal(q, start_flat) or np.array_equal(q, goal_flat))
+    checks = _PlannerChecks(geometry, starts, goals, step)
+    state_ok, indices = checks.state_ok, range(n)
 
     def is_valid(state: ob.State) -> bool:
-        return state_ok(np.fromiter((state[i] for i in range(n)), float, n))
+        return state_ok(np.array(list(map(state.__getitem__, indices)), float))
 
     si = ob.SpaceInformation(space)
     si.setStateValidityChecker(is_valid)
-    si.setMotionValidator(_ExactMotionValidator(si, geometry, state_ok, step))
+    si.setMotionValidator(_ExactMotionValidator(si, checks))
     space.setup()
     si.setStateValidityCheckingResolution(min(0.5, step / space.getMaximumExtent()))
     si.setup()
@@ -691,7 +775,7 @@ def sample_path(path: JointPath, n_knots: int, smoothing: float | None = None) -
     def valid(samples: np.ndarray) -> bool:
         if geometry is None:
             return True
-        return all(geometry.config_ok(p) for p in samples)
+        return geometry.configs_ok(samples)
 
     candidates = [sigma, sigma / 4.0, sigma / 16.0, 0.0] if sigma > 0 else [0.0]
     for level, sig in enumerate(candidates):
