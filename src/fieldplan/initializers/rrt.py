@@ -36,33 +36,34 @@ def _pair_slots(m: int) -> tuple[np.ndarray, np.ndarray]:
     it belongs to in ascending order, ``(M, M - 1)``, and its sign in each: ``+1`` as the
     first object of the pair, ``-1`` as the second."""
     pairs = pair_indices(m)
-    slots = np.array([[p for p, pair in enumerate(pairs) if o in pair] for o in range(m)])
-    signs = np.array([[1.0 if pairs[p][0] == o else -1.0 for p in row] for o, row in
-                      enumerate(slots)])
-    return slots.reshape(m, m - 1), signs.reshape(m, m - 1)
+    slots = [[p for p, pair in enumerate(pairs) if o in pair] for o in range(m)]
+    signs = [[1.0 if pairs[p][0] == o else -1.0 for p in row] for o, row in enumerate(slots)]
+    return np.array(slots, dtype=int).reshape(m, m - 1), np.array(signs).reshape(m, m - 1)
 
 
 def _pair_sum(push: np.ndarray, slots: np.ndarray, signs: np.ndarray) -> np.ndarray:
-    """Per object, the signed sum of the pair vectors ``push`` ``(R, P, D)``: ``(R, M, D)``.
+    """Per object, the signed sum of the pair vectors ``push`` ``(D, P, R)``: ``(D, M, R)``.
 
-    The terms are added in ascending pair order, as ``np.einsum("mp,npd->nmd", incidence,
+    The terms are added in ascending pair order, as ``np.einsum("mp,dpr->dmr", incidence,
     push)`` does with the ``+1 / -1 / 0`` incidence matrix (the same floating-point
     result), without einsum's slow loop over the zeros.
     """
-    terms = push[:, slots] * signs[None, :, :, None]  # (R, M, M - 1, D)
+    terms = push[:, slots] * signs[None, :, :, None]  # (D, M, M - 1, R)
     out = terms[:, :, 0].copy()
     for k in range(1, slots.shape[1]):
         out += terms[:, :, k]
     return out
 
 
-def _norm(x: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(x, axis=-1)`` for a short last axis, the same floating-point result
-    (squares added in order), without the slow reduction over a tiny axis."""
+def _norm(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``np.linalg.norm(x, axis=axis)`` (``axis`` 0 or -1) for a short axis: the same
+    floating-point result (the squares added in order), without numpy's slow reduction
+    over a tiny axis."""
     sq = x * x
-    total = sq[..., 0].copy()
-    for k in range(1, x.shape[-1]):
-        total += sq[..., k]
+    parts = list(sq) if axis == 0 else [sq[..., k] for k in range(sq.shape[-1])]
+    total = parts[0] + parts[1] if len(parts) > 1 else parts[0].copy()
+    for part in parts[2:]:
+        total += part
     return np.sqrt(total)
 
 
@@ -98,26 +99,31 @@ def straighten_paths(
     need = need0 * (1.0 + STRAIGHTEN_CLEARANCE)
     max_move = 0.1 * float(need0.min())
     slots, signs = _pair_slots(m)
-
+    # pair differences as a product: one +1 and one -1 a row, so exactly p_k - p_l
+    pair_diff = np.zeros((len(pairs), m))
+    pair_diff[np.arange(len(pairs)), ka] = 1.0
+    pair_diff[np.arange(len(pairs)), kb] = -1.0
+    need_col = need[:, None]
     interior = np.arange(1, n - 1)
 
     def project(p: np.ndarray) -> np.ndarray:
-        # Only the knots with a pair too close move in a sweep, so the next sweep need
-        # only look at those: the others are unchanged and stay clear.
+        # Works on (D, pairs or objects, knots) arrays. Only the knots with a pair too
+        # close move in a sweep, so the next sweep looks at those only: the others are
+        # unchanged and stay clear.
         rows = interior
         for _ in range(sweeps):
-            q = p[rows]
-            diff = q[:, ka] - q[:, kb]  # (rows, P, D)
-            dist = _norm(diff)
-            short = np.maximum(need[None] - dist, 0.0)
-            hit = short.any(axis=1)
+            q = p[rows]  # (R, M, D)
+            diff = pair_diff @ np.ascontiguousarray(q.transpose(2, 1, 0))  # (D, P, R)
+            dist = _norm(diff, axis=0)  # (P, R)
+            short = np.maximum(need_col - dist, 0.0)
+            hit = short.any(axis=0)
             if not hit.any():
                 break
             rows = rows[hit]
-            unit = diff[hit] / np.maximum(dist[hit], 1e-12)[..., None]
-            push = 0.5 * short[hit][..., None] * unit
-            delta = _pair_sum(push, slots, signs)
-            p[rows] = np.clip(q[hit] + delta, lo[None], hi[None])
+            unit = diff[:, :, hit] / np.maximum(dist[:, hit], 1e-12)
+            push = 0.5 * short[:, hit] * unit
+            delta = _pair_sum(push, slots, signs)  # (D, M, H)
+            p[rows] = np.clip(q[hit] + delta.transpose(2, 1, 0), lo[None], hi[None])
         return p
 
     p = project(positions.copy())

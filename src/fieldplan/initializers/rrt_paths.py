@@ -46,6 +46,7 @@ Notes on OMPL 2.x (nanobind bindings) as used here
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -141,6 +142,21 @@ class JointPath:
 
 
 # --------------------------------------------------------------------------- geometry
+
+#: ``ndarray.all()`` without its Python-level wrapper (these run per OMPL callback)
+_all = functools.partial(np.logical_and.reduce, axis=None)
+
+
+def _dot_einsum(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Dot products along the last axis, as everywhere in this module."""
+    return np.einsum("...d,...d->...", x, y)
+
+
+def _dot_2d(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`_dot_einsum` for a last axis of length 2, the same floating-point result
+    (``x0 y0 + x1 y1``) in a quarter of the time on small arrays."""
+    xy = x * y
+    return xy[..., 0] + xy[..., 1]
 
 
 class _Geometry:
@@ -295,11 +311,11 @@ class _PlannerChecks:
     """The validity tests the OMPL callbacks run, on flat states, with little overhead.
 
     They decide exactly as :meth:`_Geometry.config_ok` and :meth:`_Geometry.motion_ok` do
-    (the same floating-point operations in the same order, so bit-identical plans), but
-    work on flat ``(M * D,)`` states with precomputed index and threshold arrays, and
-    check both end states and the motion between them in one vectorized pass. Planned
-    states must clear the constraint by ``geometry.extra``; the start and the goal
-    themselves are accepted as they are (they were verified against the exact constraint).
+    (the same floating-point operations, so the plans are bit-identical), but work on flat
+    ``(M * D,)`` states with precomputed arrays and check both end states of a motion and
+    the motion between them in one vectorized pass. Planned states must clear the
+    constraint by ``geometry.extra``; the start and the goal themselves are accepted as
+    they are (they were verified against the exact constraint).
     """
 
     def __init__(
@@ -314,24 +330,31 @@ class _PlannerChecks:
         self.upper = np.ascontiguousarray(geometry.upper, dtype=float).ravel()
         self.start = np.ascontiguousarray(start, dtype=float).ravel()
         self.goal = np.ascontiguousarray(goal, dtype=float).ravel()
+        # q @ diff, viewed as (P, D), is p[i, :] - p[j, :] of the (M, D) configuration
+        # exactly: one product with +1, one with -1, the rest exact zeros
         flat = np.arange(self.n).reshape(m, d)
-        # q[fi] - q[fj], viewed as (P, D), is p[i, :] - p[j, :] of the (M, D) configuration
-        self.fi = flat[geometry.i].ravel()
-        self.fj = flat[geometry.j].ravel()
+        cols = np.arange(self.p * d)
+        self.diff = np.zeros((self.n, self.p * d))
+        self.diff[flat[geometry.i].ravel(), cols] = 1.0
+        self.diff[flat[geometry.j].ravel(), cols] = -1.0
         self.thresh = geometry.required + geometry.extra
         self.obstacles = bool(geometry.obstacles)
         self.step = step
+        self.dot = _dot_2d if d == 2 else _dot_einsum
 
     def _exempt(self, q: np.ndarray) -> bool:
         """Whether the flat state is the start or the goal."""
         return bool((q == self.start).all() or (q == self.goal).all())
 
+    def _clear(self, dist: np.ndarray) -> bool:
+        return bool(_all(dist >= self.thresh))
+
     def state_ok(self, q: np.ndarray) -> bool:
         """Validity of one flat state ``(M * D,)`` (``state_ok`` of the planner)."""
-        if (q >= self.lower).all() and (q <= self.upper).all():  # NaN: invalid
+        if _all((q >= self.lower) & (q <= self.upper)):  # NaN: invalid
             if self.p:
-                diff = (q[self.fi] - q[self.fj]).reshape(self.p, -1)
-                ok = bool((np.sqrt(np.einsum("...d,...d->...", diff, diff)) >= self.thresh).all())
+                x = (q @ self.diff).reshape(self.p, -1)
+                ok = self._clear(np.sqrt(self.dot(x, x)))
             else:
                 ok = True
             if ok and (not self.obstacles or self.geometry.obstacles_ok(q.reshape(self.shape))):
@@ -344,31 +367,42 @@ class _PlannerChecks:
         The same decision as ``state_ok(q[0]) and state_ok(q[1]) and
         geometry.motion_ok(q[0], q[1], step)`` with the states reshaped to ``(M, D)``.
         """
+        inside = (q >= self.lower) & (q <= self.upper)
+        if not self.p:
+            return self._motion_tail(q, inside, None, None)
+        x = (q @ self.diff).reshape(2, self.p, -1)
+        dist = np.sqrt(self.dot(x, x))
+        return self._motion_tail(q, inside, x, dist)
+
+    def _motion_tail(
+        self, q: np.ndarray, inside: np.ndarray, x: np.ndarray | None, dist: np.ndarray | None
+    ) -> bool:
         geometry = self.geometry
-        inside: np.ndarray = ((q >= self.lower) & (q <= self.upper)).all(axis=1)
-        if self.p:
-            x = (q[:, self.fi] - q[:, self.fj]).reshape(2, self.p, -1)
-            dist = np.sqrt(np.einsum("...d,...d->...", x, x))
-            clear: np.ndarray = (dist >= self.thresh).all(axis=1)
-        else:
-            clear = inside
-        for k in (0, 1):
-            if not (
-                (inside[k] and clear[k])
-                and (not self.obstacles or geometry.obstacles_ok(q[k].reshape(self.shape)))
-            ) and not self._exempt(q[k]):
-                return False
-        if self.p:
-            # _Geometry.segment_min_distances, for one segment
+        if self.obstacles or not (_all(inside) and (dist is None or self._clear(dist))):
+            # the slow order of state_ok(q[0]) and state_ok(q[1])
+            for k in (0, 1):
+                valid = _all(inside[k]) and (dist is None or self._clear(dist[k]))
+                if valid and self.obstacles:
+                    valid = geometry.obstacles_ok(q[k].reshape(self.shape))
+                if not valid and not self._exempt(q[k]):
+                    return False
+        if x is not None and dist is not None:
+            # _Geometry.segment_min_distances for one segment; the clip by maximum and
+            # minimum differs from np.clip at most in the sign of a zero
             a = x[0]
             b = x[1] - a
-            bb = np.einsum("...d,...d->...", b, b)
-            ab = np.einsum("...d,...d->...", a, b)
+            dot = self.dot
+            bb = dot(b, b)
+            ab = dot(a, b)
             pos = bb > 0.0
-            t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
-            c = a + np.clip(t, 0.0, 1.0)[:, None] * b
-            dmin = np.sqrt(np.einsum("...d,...d->...", c, c))
-            if not (dmin >= np.minimum(self.thresh, np.minimum(dist[0], dist[1]))).all():
+            if _all(pos):
+                t = -ab / bb
+            else:
+                t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
+            np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
+            c = a + t[:, None] * b
+            dmin = np.sqrt(dot(c, c))
+            if not _all(dmin >= np.minimum(self.thresh, np.minimum(dist[0], dist[1]))):
                 return False
         if self.obstacles:
             p0, p1 = q[0].reshape(self.shape), q[1].reshape(self.shape)
@@ -377,7 +411,6 @@ class _PlannerChecks:
                 if not geometry.obstacles_ok(p0 + t_k * (p1 - p0)):
                     return False
         return True
-
 
 
 class _ExactMotionValidator(ob.MotionValidator):
