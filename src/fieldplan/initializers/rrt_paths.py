@@ -346,15 +346,12 @@ class _PlannerChecks:
         """Whether the flat state is the start or the goal."""
         return bool((q == self.start).all() or (q == self.goal).all())
 
-    def _clear(self, dist: np.ndarray) -> bool:
-        return bool(_all(dist >= self.thresh))
-
     def state_ok(self, q: np.ndarray) -> bool:
         """Validity of one flat state ``(M * D,)`` (``state_ok`` of the planner)."""
         if _all((q >= self.lower) & (q <= self.upper)):  # NaN: invalid
             if self.p:
                 x = (q @ self.diff).reshape(self.p, -1)
-                ok = self._clear(np.sqrt(self.dot(x, x)))
+                ok = bool(_all(np.sqrt(self.dot(x, x)) >= self.thresh))
             else:
                 ok = True
             if ok and (not self.obstacles or self.geometry.obstacles_ok(q.reshape(self.shape))):
@@ -369,40 +366,45 @@ class _PlannerChecks:
         """
         inside = (q >= self.lower) & (q <= self.upper)
         if not self.p:
-            return self._motion_tail(q, inside, None, None)
+            return self._motion_in_general(q, inside, None, None)
         x = (q @ self.diff).reshape(2, self.p, -1)
         dist = np.sqrt(self.dot(x, x))
-        return self._motion_tail(q, inside, x, dist)
+        if self.obstacles or not (_all(inside) and _all(dist >= self.thresh)):
+            return self._motion_in_general(q, inside, x, dist)
+        # both states are plainly valid, so min(thresh, dist[0], dist[1]) is thresh
+        return self._segment_clear(x, self.thresh)
 
-    def _motion_tail(
+    def _segment_clear(self, x: np.ndarray, thresh: np.ndarray) -> bool:
+        """Whether every pair keeps ``thresh`` along the motion whose pair differences at
+        its ends are ``x[0]``, ``x[1]`` (:meth:`_Geometry.segment_min_distances`)."""
+        dot = self.dot
+        a = x[0]
+        b = x[1] - a
+        bb = dot(b, b)
+        ab = dot(a, b)
+        pos = bb > 0.0
+        if _all(pos):
+            t = -ab / bb
+        else:
+            t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
+        # clip to [0, 1]; differs from np.clip at most in the sign of a zero
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
+        c = a + t[:, None] * b
+        return bool(_all(np.sqrt(dot(c, c)) >= thresh))
+
+    def _motion_in_general(
         self, q: np.ndarray, inside: np.ndarray, x: np.ndarray | None, dist: np.ndarray | None
     ) -> bool:
+        """:meth:`motion_ok` when a state may be invalid or exempt, or with obstacles."""
         geometry = self.geometry
-        if self.obstacles or not (_all(inside) and (dist is None or self._clear(dist))):
-            # the slow order of state_ok(q[0]) and state_ok(q[1])
-            for k in (0, 1):
-                valid = _all(inside[k]) and (dist is None or self._clear(dist[k]))
-                if valid and self.obstacles:
-                    valid = geometry.obstacles_ok(q[k].reshape(self.shape))
-                if not valid and not self._exempt(q[k]):
-                    return False
+        for k in (0, 1):  # the order of state_ok(q[0]) and state_ok(q[1])
+            valid = bool(_all(inside[k])) and (dist is None or bool(_all(dist[k] >= self.thresh)))
+            if valid and self.obstacles:
+                valid = geometry.obstacles_ok(q[k].reshape(self.shape))
+            if not valid and not self._exempt(q[k]):
+                return False
         if x is not None and dist is not None:
-            # _Geometry.segment_min_distances for one segment; the clip by maximum and
-            # minimum differs from np.clip at most in the sign of a zero
-            a = x[0]
-            b = x[1] - a
-            dot = self.dot
-            bb = dot(b, b)
-            ab = dot(a, b)
-            pos = bb > 0.0
-            if _all(pos):
-                t = -ab / bb
-            else:
-                t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
-            np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
-            c = a + t[:, None] * b
-            dmin = np.sqrt(dot(c, c))
-            if not _all(dmin >= np.minimum(self.thresh, np.minimum(dist[0], dist[1]))):
+            if not self._segment_clear(x, np.minimum(self.thresh, np.minimum(dist[0], dist[1]))):
                 return False
         if self.obstacles:
             p0, p1 = q[0].reshape(self.shape), q[1].reshape(self.shape)
