@@ -46,7 +46,6 @@ Notes on OMPL 2.x (nanobind bindings) as used here
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import threading
@@ -142,10 +141,6 @@ class JointPath:
 
 
 # --------------------------------------------------------------------------- geometry
-
-#: ``ndarray.all()`` without its Python-level wrapper (these run per OMPL callback)
-_all = functools.partial(np.logical_and.reduce, axis=None)
-
 
 def _dot_einsum(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Dot products along the last axis, as everywhere in this module."""
@@ -348,10 +343,10 @@ class _PlannerChecks:
 
     def state_ok(self, q: np.ndarray) -> bool:
         """Validity of one flat state ``(M * D,)`` (``state_ok`` of the planner)."""
-        if _all((q >= self.lower) & (q <= self.upper)):  # NaN: invalid
+        if ((q >= self.lower) & (q <= self.upper)).all():  # NaN: invalid
             if self.p:
                 x = (q @ self.diff).reshape(self.p, -1)
-                ok = bool(_all(np.sqrt(self.dot(x, x)) >= self.thresh))
+                ok = bool((np.sqrt(self.dot(x, x)) >= self.thresh).all())
             else:
                 ok = True
             if ok and (not self.obstacles or self.geometry.obstacles_ok(q.reshape(self.shape))):
@@ -369,7 +364,7 @@ class _PlannerChecks:
             return self._motion_in_general(q, inside, None, None)
         x = (q @ self.diff).reshape(2, self.p, -1)
         dist = np.sqrt(self.dot(x, x))
-        if self.obstacles or not (_all(inside) and _all(dist >= self.thresh)):
+        if self.obstacles or not (inside.all() and (dist >= self.thresh).all()):
             return self._motion_in_general(q, inside, x, dist)
         # both states are plainly valid, so min(thresh, dist[0], dist[1]) is thresh
         return self._segment_clear(x, self.thresh)
@@ -383,14 +378,14 @@ class _PlannerChecks:
         bb = dot(b, b)
         ab = dot(a, b)
         pos = bb > 0.0
-        if _all(pos):
+        if pos.all():
             t = -ab / bb
         else:
             t = np.where(pos, -ab / np.where(pos, bb, 1.0), 0.0)
         # clip to [0, 1]; differs from np.clip at most in the sign of a zero
         np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
         c = a + t[:, None] * b
-        return bool(_all(np.sqrt(dot(c, c)) >= thresh))
+        return bool((np.sqrt(dot(c, c)) >= thresh).all())
 
     def _motion_in_general(
         self, q: np.ndarray, inside: np.ndarray, x: np.ndarray | None, dist: np.ndarray | None
@@ -398,7 +393,7 @@ class _PlannerChecks:
         """:meth:`motion_ok` when a state may be invalid or exempt, or with obstacles."""
         geometry = self.geometry
         for k in (0, 1):  # the order of state_ok(q[0]) and state_ok(q[1])
-            valid = bool(_all(inside[k])) and (dist is None or bool(_all(dist[k] >= self.thresh)))
+            valid = bool(inside[k].all()) and (dist is None or bool((dist[k] >= self.thresh).all()))
             if valid and self.obstacles:
                 valid = geometry.obstacles_ok(q[k].reshape(self.shape))
             if not valid and not self._exempt(q[k]):
