@@ -272,8 +272,8 @@ def solve_ipm(
     info: dict[str, Any] = {"mu": [], "delta_w": [], "alpha": [], "soc": 0}
     while True:
         te = time.perf_counter()
-        phi, A, G, S, Qd = ev.derivatives(x[:-1], v, lam)
-        h = phi - x[1:]
+        step_x, A, G, S, Qd = ev.derivatives(x[:-1], v, lam)
+        h = step_x - x[1:]
         pr = rows(x)
         rc = pr.value - s
         J = pr.jac  # (N-1, R, nx)

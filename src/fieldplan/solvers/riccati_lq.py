@@ -113,9 +113,10 @@ def solve_lq(pb: LqProblem) -> LqStep:
     Pi = np.zeros((nx, len(fixed)))
     Pi[fixed, np.arange(len(fixed))] = 1.0
     Psi = np.zeros((len(fixed), len(fixed)))
-    Ps, ps, Pis = [None] * (n_st + 1), [None] * (n_st + 1), [None] * (n_st + 1)
+    empty = np.zeros(0)
+    Ps, ps, Pis = [empty] * (n_st + 1), [empty] * (n_st + 1), [empty] * (n_st + 1)
     Ps[n_st], ps[n_st], Pis[n_st] = P, p0, Pi
-    Es, es, Xis, rinvs = [None] * n_st, [None] * n_st, [None] * n_st, [None] * n_st
+    Es, es, Xis, rinvs = [empty] * n_st, [empty] * n_st, [empty] * n_st, [empty] * n_st
     for k in range(n_st - 1, -1, -1):
         A, G, S = pb.A[k], pb.G[k], pb.S[k]
         rinv = 1.0 / pb.R[k]
