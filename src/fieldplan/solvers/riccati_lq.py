@@ -113,7 +113,7 @@ def solve_lq(pb: LqProblem) -> LqStep:
     Pi = np.zeros((nx, len(fixed)))
     Pi[fixed, np.arange(len(fixed))] = 1.0
     Psi = np.zeros((len(fixed), len(fixed)))
-    empty = np.zeros(0)
+    empty: np.ndarray = np.zeros(0)
     Ps, ps, Pis = [empty] * (n_st + 1), [empty] * (n_st + 1), [empty] * (n_st + 1)
     Ps[n_st], ps[n_st], Pis[n_st] = P, p0, Pi
     Es, es, Xis, rinvs = [empty] * n_st, [empty] * n_st, [empty] * n_st, [empty] * n_st
