@@ -69,7 +69,10 @@ def test_numpy_stands_in_where_nothing_compiles(monkeypatch, tmp_path):
     assert b.cost == pytest.approx(a.cost, rel=1e-9)
 
 
-def test_a_failed_solve_falls_back_to_fatrop(monkeypatch):
+@pytest.mark.parametrize("balls, other", [(2, "fatrop"), (1, "ipopt")])
+def test_a_failed_solve_falls_back(balls, other, monkeypatch):
+    """A failed solve is solved again with the method auto would take next: FATROP, or
+    IPOPT where FATROP is passed over (one ball), and the plan says so."""
     from fieldplan.solvers import riccati
     from fieldplan.solvers.riccati_ipm import IpmResult
 
@@ -77,11 +80,13 @@ def test_a_failed_solve_falls_back_to_fatrop(monkeypatch):
         return IpmResult(x0, v0, "Restoration_Failed", 3, np.zeros(0), np.zeros(0))
 
     monkeypatch.setattr(riccati, "solve_ipm", failing)
-    s = problems.single_ball(sample_time=0.05)
+    s = (problems.single_ball(sample_time=0.05) if balls == 1 else
+         problems.swap_line(2, grid=(4, 4), horizon=1.0, sample_time=0.02))
     plan = plan_scenario(s, method="riccati")
     assert plan.status.ok and verify_plan(s, plan).ok
-    assert plan.solver.name.startswith("riccati+fatrop")
-    assert "riccati ended with Restoration_Failed" in plan.solver.extra["fallback"]
+    assert plan.solver.name.startswith(f"riccati+{other}")
+    assert f"riccati ended with Restoration_Failed: {other.upper()}" in \
+        plan.solver.extra["fallback"]
     assert plan.solver.iterations > 3
 
 

@@ -53,7 +53,7 @@ COMMANDS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("bench", (("bench", "run a benchmark suite (planning, allocation or replan); see "
                 "benchmarks/README.md"),)),
     ("info", (("info", "versions and paths in use: CasADi, IPOPT, FATROP, BLASFEO and its "
-               "target, the compile cache"),)),
+               "target, the riccati method, the compile cache"),)),
     ("view", (("view", "write an interactive HTML view of a plan (and a run)"),)),
     ("platform_cmds", (
         ("platform", "a real-time stand-in platform on a socket"),
