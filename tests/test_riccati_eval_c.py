@@ -206,4 +206,4 @@ def test_fallback_when_compiling_fails(tmp_path, monkeypatch: pytest.MonkeyPatch
     o = _problem(2, 2, False, False, 3, np.random.default_rng(4))
     ev, note = rc.stage_evaluator(o)
     assert isinstance(ev, rc.NumpyStage)
-    assert "compiling failed" in note
+    assert "compiling the riccati evaluation failed" in note

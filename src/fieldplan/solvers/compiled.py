@@ -233,6 +233,39 @@ def compiled_source(key: str, source: str) -> Path:
     return lib
 
 
+def compiled_c(name: str, key: str, source: str, flags: tuple[str, ...], what: str,
+               log: Callable[[str], None] | None = None) -> CompiledLibrary:
+    """A shared library compiled from one C ``source`` with ``flags`` (and ``-lm``), from
+    the compile cache (file ``{name}_{key}.so``) or compiled now; for libraries whose
+    sizes are arguments, compiled once for every problem shape. ``what`` names it in the
+    log line and in errors.
+
+    Raises
+    ------
+    RuntimeError
+        When no C compiler is found or compiling fails.
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> tuple[str, Path]:
+        cc = which_compiler("CC", "cc", "gcc")
+        if cc is None:
+            raise RuntimeError(f"no C compiler (cc) to compile {what}")
+        src = tmp / f"{name}.c"
+        src.write_text(source)
+        return cc, src
+
+    def build(made: tuple[str, Path], out: Path) -> None:
+        cc, src = made
+        proc = subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling {what} failed: {proc.stderr[-400:].strip()}")
+
+    return build_cached(folder / f"{name}_{key}.so", key, write, build, what, log)
+
+
 def which_compiler(variable: str, name: str, fallback: str) -> str | None:
     """The path of the compiler ``$variable`` names, else ``name``, else ``fallback``
     (None: none is found), e.g. ``("CC", "cc", "gcc")``."""
@@ -266,6 +299,7 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 __all__ = [
-    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_library",
+    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_c",
+    "compiled_library",
     "compiled_source", "shape_key", "slot_copy", "which_compiler",
 ]

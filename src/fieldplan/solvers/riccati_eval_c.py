@@ -18,7 +18,6 @@ serves every problem. Without a C compiler (or when compiling fails)
 from __future__ import annotations
 
 import ctypes
-import subprocess
 from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
@@ -389,27 +388,9 @@ def library_path(log: Callable[[str], None] | None = None) -> Path:
     RuntimeError
         When no C compiler is found or compiling fails.
     """
-    folder = _compiled.cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     key = _compiled.shape_key("riccati-eval", VERSION, FLAGS)
-
-    def write(tmp: Path) -> tuple[str, Path]:
-        cc = _compiled.which_compiler("CC", "cc", "gcc")
-        if cc is None:
-            raise RuntimeError("no C compiler (cc)")
-        src = tmp / "riccati_eval.c"
-        src.write_text(SOURCE)
-        return cc, src
-
-    def build(made: tuple[str, Path], out: Path) -> None:
-        cc, src = made
-        proc = subprocess.run([cc, *FLAGS, str(src), "-o", str(out), "-lm"],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"compiling failed: {proc.stderr[-300:].strip()}")
-
-    return _compiled.build_cached(folder / f"riccati_eval_{key}.so", key, write, build,
-                                  "the riccati evaluation", log).path
+    return _compiled.compiled_c("riccati_eval", key, SOURCE, FLAGS, "the riccati evaluation",
+                                log).path
 
 
 def _f64(a: np.ndarray) -> np.ndarray:

@@ -10,14 +10,13 @@ the position columns, and ``Gam`` has two nonzeros a column.
 from __future__ import annotations
 
 import ctypes
-import subprocess
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .compiled import CompiledLibrary, build_cached, cache_dir, shape_key, which_compiler
+from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
@@ -38,27 +37,9 @@ def riccati_library(log: Callable[[str], None] | None = None) -> CompiledLibrary
     RuntimeError
         When no C compiler is found or compiling fails.
     """
-    folder = cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     source = SOURCE.read_text()
     key = shape_key("riccati-lq", VERSION, FLAGS, source)
-
-    def write(tmp: Path) -> tuple[str, Path]:
-        cc = which_compiler("CC", "cc", "gcc")
-        if cc is None:
-            raise RuntimeError("no C compiler (cc) to compile the Riccati recursion")
-        (tmp / "riccati.c").write_text(source)
-        return cc, tmp / "riccati.c"
-
-    def build(made: tuple[str, Path], out: Path) -> None:
-        cc, src = made
-        proc = subprocess.run([cc, *FLAGS, str(src), "-o", str(out), "-lm"],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"compiling the Riccati recursion failed: {proc.stderr[-400:]}")
-
-    return build_cached(folder / f"riccati_{key}.so", key, write, build,
-                        "the Riccati recursion", log)
+    return compiled_c("riccati", key, source, FLAGS, "the Riccati recursion", log)
 
 
 def _c(a: np.ndarray) -> np.ndarray:
