@@ -114,7 +114,7 @@ def _block_problem(rng: np.random.Generator, n_fixed: int, convex: bool = True) 
 def test_compiled_recursion_matches_reference(n_fixed: int, tmp_path, monkeypatch) -> None:
     from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
 
-    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
     rng = np.random.default_rng(10 + n_fixed)
     pb = _block_problem(rng, n_fixed)
@@ -130,7 +130,7 @@ def test_compiled_recursion_inertia(tmp_path, monkeypatch) -> None:
     (the terminal rows may make up for some negative stage eigenvalues)."""
     from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
 
-    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
     outcomes = set()
     for seed in range(12):
@@ -157,7 +157,7 @@ def test_compiled_recursion_stops_once_inertia_is_lost(n_fixed: int, tmp_path,
     reference refuses too."""
     from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
 
-    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
     stopped = 0
     for seed in range(8):
@@ -184,7 +184,7 @@ def test_objects_at_one_place_are_solved(tmp_path, monkeypatch) -> None:
 
     from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
 
-    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     rng = np.random.default_rng(3)
     pb = _block_problem(rng, n_fixed=8)
     G = pb.G.copy()
@@ -202,7 +202,7 @@ def test_compiled_recursion_workspace_is_reused_across_sizes(tmp_path, monkeypat
     problem again give the reference's answers, and repeated calls the same bits."""
     from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
 
-    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
     rng = np.random.default_rng(7)
     small = _block_problem(rng, 3)

@@ -152,8 +152,8 @@ class FatropBackend:
 
 
 #: ``method = "auto"`` passes the riccati method over above this many objects. Measured
-#: (``benchmarks/results/riccati``): sixteen balls on 12 x 12 coils, N = 401, linear
-#: start: riccati 25 s at cost 3.63, IPOPT (fast) 121 s at cost 2.76 (+31 %).
+#: (``benchmarks/results/riccati-grid``): sixteen balls on 12 x 12 coils, N = 401, linear
+#: start: riccati 21.9 s at cost 3.63, IPOPT (fast) 106 s at cost 2.76 (+31 %).
 RICCATI_MAX_OBJECTS = 8
 
 

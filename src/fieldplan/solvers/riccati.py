@@ -58,10 +58,13 @@ def linear_solver(shape: Shape, log: Callable[[str], None] | None = None
 
     try:
         lib = riccati_library(log)
-    except RuntimeError as exc:
+        # blocks of 2 D states (one object's); commands meet states in the positions only
+        solver = CompiledLq(lib.path, 2 * shape.dim, np.arange(0, shape.nx, 2))
+    except (RuntimeError, OSError) as exc:  # no compiler, a failed compile or load
+        if log is not None:
+            log(f"the riccati method's recursion runs in numpy: {exc}")
         return solve_lq, f"numpy ({exc})"
-    cols = np.arange(0, shape.nx, 2)  # the positions: commands meet states only there
-    return CompiledLq(lib.path, 2 * shape.dim, cols), "compiled"
+    return solver, "compiled"
 
 
 def stage_evaluator(o: OcpData, log: Callable[[str], None] | None = None
