@@ -176,7 +176,7 @@ def solve_riccati(
     try:
         res: IpmResult = solve_ipm(o, x0, v0, (xl, xu), (vl, vu), opts, lq=lq,
                                    callback=callback, warm=warm, stage=stage)
-    except ValueError as exc:  # a problem this method does not take: FATROP's
+    except ValueError as exc:  # states held elsewhere than at the ends: the fallback's
         res = IpmResult(x0, v0, "Not_Handled", 0, np.zeros(0), np.zeros(0))
         extra["riccati_refused"] = str(exc)
     status = ended[0] or res.status

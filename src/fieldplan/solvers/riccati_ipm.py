@@ -86,7 +86,7 @@ class IpmOptions:
     delta_decrease: float = 0.5
 
 
-@dataclass
+@dataclass(frozen=True)
 class IpmResult:
     """The last iterate and how the solve ended.
 
@@ -104,6 +104,10 @@ class IpmResult:
     times
         Seconds in ``evaluation``, ``linear_algebra`` (the recursion), ``line_search`` and
         ``total``.
+    info
+        Per iteration ``mu``, ``delta_w`` (the inertia correction) and ``alpha`` (the
+        step); ``soc`` (second-order corrections), ``lq_calls`` (Newton solves) and
+        ``multipliers`` (the bound multipliers at the end, for a warm start).
     """
 
     x: np.ndarray
@@ -265,10 +269,8 @@ def solve_ipm(
         return float(np.sum(pt.v * pt.v) + mu_ * (bx.barrier(pt.x) + bv.barrier(pt.v)
                                                  - np.sum(np.log(pt.s))))
 
-    n_free = int(np.sum(free_x)) + v.size + s.size
     status = "Maximum_Iterations_Exceeded"
     it = 0
-    h = rc = None
     info: dict[str, Any] = {"mu": [], "delta_w": [], "alpha": [], "soc": 0}
     while True:
         te = time.perf_counter()
@@ -478,7 +480,6 @@ def solve_ipm(
         zvu = np.where(bv.has_hi, np.clip(zvu, mu / (k_s * gvu), k_s * mu / gvu), 0.0)
         it += 1
     times["total"] = time.perf_counter() - t_start
-    info["n_free"] = n_free
     info["multipliers"] = {"zs": zs, "zxl": zxl, "zxu": zxu, "zvl": zvl, "zvu": zvu}
     return IpmResult(x, v, status, it, lam, y, times, info)
 
