@@ -221,3 +221,59 @@ def test_compiled_recursion_workspace_is_reused_across_sizes(tmp_path, monkeypat
     again = lq(large)
     for name in ("dx", "dv", "lam", "nu"):
         assert np.array_equal(getattr(first, name), getattr(again, name)), name
+
+
+def _kkt_inertia_is_right(pb: LqProblem) -> bool:
+    """Whether the dense KKT matrix of ``pb`` has the inertia an interior-point method
+    needs: as many positive eigenvalues as variables, as many negative as constraints."""
+    n_st, nx = pb.c.shape
+    na = pb.R.shape[1]
+    blk = na + nx
+    nvar = n_st * blk
+    iv = lambda k: slice(k * blk, k * blk + na)  # noqa: E731
+    ix = lambda k: slice((k - 1) * blk + na, k * blk)  # noqa: E731
+    H = np.zeros((nvar, nvar))
+    for k in range(n_st):
+        H[iv(k), iv(k)] += np.diag(pb.R[k])
+        if k >= 1:
+            H[ix(k), ix(k)] += pb.Q[k]
+            H[iv(k), ix(k)] += pb.S[k]
+            H[ix(k), iv(k)] += pb.S[k].T
+    H[ix(n_st), ix(n_st)] += pb.Q[n_st]
+    fixed = np.flatnonzero(pb.fixed)
+    ncon = n_st * nx + len(fixed)
+    C = np.zeros((ncon, nvar))
+    for k in range(n_st):
+        rows = slice(k * nx, (k + 1) * nx)
+        if k >= 1:
+            C[rows, ix(k)] = pb.A[k]
+        C[rows, iv(k)] = pb.gam @ pb.G[k]
+        C[rows, ix(k + 1)] = -np.eye(nx)
+    C[n_st * nx:, ix(n_st)] = np.eye(nx)[fixed]
+    ev = np.linalg.eigvalsh(np.block([[H, C.T], [C, np.zeros((ncon, ncon))]]))
+    return int(np.sum(ev > 0)) == nvar and int(np.sum(ev < 0)) == ncon
+
+
+def test_inertia_test_is_the_kkt_matrix_inertia() -> None:
+    """The recursion refuses a system exactly when its KKT matrix has the wrong inertia,
+    the terminal rows included (they may absorb negative stage eigenvalues)."""
+    from dataclasses import replace
+
+    seen = set()
+    for seed in range(30):
+        rng = np.random.default_rng(100 + seed)
+        pb = _block_problem(rng, n_fixed=(0, 3, 8)[seed % 3])
+        shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
+        pb = replace(pb, Q=pb.Q - shift)  # indefinite at some stages, by varying amounts
+        right = _kkt_inertia_is_right(pb)
+        try:
+            solve_lq(pb)
+            refused = False
+        except InertiaError:
+            refused = True
+        assert refused == (not right), seed
+        seen.add((refused, int(pb.fixed.sum())))
+    assert {r for r, _ in seen} == {True, False}
+    # solved with all terminal components held: among them (measured) the 3rd and 27th
+    # systems, whose stages have 1 and 2 negative eigenvalues that the rows absorb
+    assert (False, 8) in seen
