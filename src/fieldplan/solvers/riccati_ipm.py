@@ -283,9 +283,8 @@ def solve_ipm(
         theta = theta_of(h, rc)
         if filt is None:
             filt = _Filter(theta)
-        # optimality error (IPOPT's scaled E_mu)
-        gxl, gxu = bx.gaps(x)
-        gvl, gvu = bv.gaps(v)
+        # optimality error (IPOPT's scaled E_mu); the bounds' gaps gxl .. gvu are those of
+        # this iterate (set before the loop and after each step)
         gl_x = np.zeros((n, nx))
         gl_x[:-1] += np.einsum("kij,ki->kj", A, lam)
         gl_x[1:] -= lam
