@@ -209,28 +209,18 @@ def slot_copy(lib: CompiledLibrary, slot: int) -> CompiledLibrary:
 
 
 def compiled_source(key: str, source: str) -> Path:
-    """A shared library compiled from the C ``source`` (cached under ``key``); for the
-    hand-written kernels that CasADi loads with ``external`` while it builds the graph that
-    calls them.
+    """A shared library compiled from the C ``source`` (cached under ``key`` and the
+    optimization level); for the hand-written kernels that CasADi loads with ``external``
+    while it builds the graph that calls them.
 
     Raises
     ------
     RuntimeError
         When no C compiler is found or compiling fails.
     """
-    folder = cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
     key = f"{key}{opt_level().replace('-', '_')}"
-    lib = folder / f"kernel_{key}.so"
-    if lib.exists():
-        return lib
-    cc = _compiler()
-    with tempfile.TemporaryDirectory(prefix="fieldplan-kernels-") as tmp:
-        src = Path(tmp) / f"kernel_{key}.c"
-        src.write_text(source)
-        _compile(cc, src, Path(tmp) / lib.name)
-        _install(Path(tmp) / lib.name, lib)
-    return lib
+    return compiled_c("kernel", key, source, (opt_level(), "-fPIC", "-shared"),
+                      "the FATROP kernels").path
 
 
 def compiled_c(name: str, key: str, source: str, flags: tuple[str, ...], what: str,
