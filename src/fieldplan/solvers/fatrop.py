@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -323,6 +324,25 @@ class StageLayout:
         a = s.n_actuators
         out[self.v_index(st).ravel()] = (ov + st[:, None] * a + np.arange(a)).ravel()
         return out
+
+    def to_fast(self, tr: Transcription) -> np.ndarray:
+        """``(n_w,)``: the inverse of :meth:`from_fast`, the index in ``w`` of each entry of
+        the fast method's ``z`` (``z = w[to_fast(tr)]``)."""
+        perm = self.from_fast(tr)
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(len(perm))
+        return inverse
+
+
+def progress_log(progress: Callable[[Any], None] | None) -> Callable[[str], None]:
+    """A solve's log: one ``fieldplan: ...`` line on stderr per message while progress is
+    shown (nothing in quiet solves)."""
+
+    def log(msg: str) -> None:
+        if progress is not None:
+            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
+
+    return log
 
 
 def _stage_library(s: Shape) -> Path:
@@ -653,12 +673,7 @@ def solve_fatrop(
     state = blasfeo.ensure_loaded(quiet=progress is None)
     extra["blasfeo"] = {"tuned": state.tuned, "target": state.target, "note": state.note}
 
-    def log(msg: str) -> None:
-        if progress is not None:
-            import sys
-
-            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
-
+    log = progress_log(progress)
     try:
         built = driver.library(shape, log)
     except RuntimeError as exc:
@@ -687,8 +702,7 @@ def solve_fatrop(
     guard = _Guard(lib.path, lay.n_w)
     extra["setup_time"] = time.perf_counter() - t2
     extra["blasfeo_in_use"] = blasfeo.in_use()
-    inverse = np.empty_like(perm)
-    inverse[perm] = np.arange(len(perm))
+    inverse = lay.to_fast(tr)
 
     done = [0]  # iterations of earlier solves of this call, for the progress count
 

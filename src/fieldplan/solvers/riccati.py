@@ -18,7 +18,6 @@ the iteration limit, the time limit and a stop are the user's, and are kept.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -31,7 +30,7 @@ from ..progress import Progress
 from ..scenario import Scenario
 from .fast_ipopt import initial_point
 from .fast_nlp import build_fast_problem
-from .fatrop import MIN_TOL, MU_INIT, MU_WARM, Shape, StageLayout, parameters
+from .fatrop import MIN_TOL, MU_INIT, MU_WARM, Shape, StageLayout, parameters, progress_log
 from .riccati_ipm import IpmOptions, IpmResult, LqSolver, solve_ipm
 from .riccati_lq import solve_lq
 from .riccati_ocp import OcpData
@@ -128,10 +127,7 @@ def solve_riccati(
     lay = StageLayout.of(shape)
     extra: dict[str, Any] = {}
 
-    def log(msg: str) -> None:
-        if progress is not None:
-            print(f"fieldplan: {msg}", file=sys.stderr, flush=True)
-
+    log = progress_log(progress)
     t0 = time.perf_counter()
     lq, extra["linear_solver"] = linear_solver(shape, log)
     o = ocp_data(tr)
@@ -140,9 +136,7 @@ def solve_riccati(
     t1 = time.perf_counter()
     z0, from_plan = initial_point(tr, guess)
     extra["warm_start_time"] = time.perf_counter() - t1
-    perm = lay.from_fast(tr)
-    inverse = np.empty_like(perm)
-    inverse[perm] = np.arange(len(perm))
+    perm, inverse = lay.from_fast(tr), lay.to_fast(tr)
     x0, v0 = _split(z0[perm], shape)
     xl, vl = _split(tr.lbx[perm], shape)
     xu, vu = _split(tr.ubx[perm], shape)
