@@ -55,12 +55,7 @@ def test_numpy_stands_in_where_nothing_compiles(monkeypatch, tmp_path):
     s = problems.single_ball(sample_time=0.05)
     a = plan_scenario(s, method="riccati")
     monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path / "empty"))
-    monkeypatch.setattr(compiled, "which_compiler", lambda *a: None)
-    from fieldplan.solvers import riccati_eval_c, riccati_lq_c
-
-    for mod in (riccati_eval_c, riccati_lq_c):
-        if hasattr(mod, "which_compiler"):
-            monkeypatch.setattr(mod, "which_compiler", lambda *a: None)
+    monkeypatch.setattr(compiled, "which_compiler", lambda *a: None)  # both compile there
     b = plan_scenario(s, method="riccati")
     assert b.status.ok and verify_plan(s, b).ok
     assert b.solver.extra["linear_solver"].startswith("numpy")
