@@ -28,6 +28,7 @@ Rows of ``g`` (full problem, every pair): ``dynamics``/``force`` rows stage by s
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,7 +94,6 @@ class FastSettings:
 # ------------------------------------------------------------------------ kernels
 
 
-@dataclass
 class _Kernel:
     """A per-stage function with its Jacobian and Lagrangian-Hessian kernels.
 
@@ -102,40 +102,86 @@ class _Kernel:
     positions of the coils a ball sees; empty for most kernels); ``jac_rows/jac_cols`` and
     ``hess_rows/hess_cols`` give the local position of every nonzero (the Hessian keeps the
     upper triangle only).
+
+    The derivative kernels are made on first use (``derive``): a method that checks points
+    with the values only (the riccati method) never builds them; on eight balls they are
+    most of the 0.1 s of a build.
     """
 
-    value: ca.Function
-    jac: ca.Function
-    hess: ca.Function
-    n_rows: int
-    jac_rows: np.ndarray
-    jac_cols: np.ndarray
-    hess_rows: np.ndarray
-    hess_cols: np.ndarray
+    def __init__(self, value: ca.Function, n_rows: int,
+                 derive: Callable[[], tuple[Any, ...]]) -> None:
+        self.value = value
+        self.n_rows = n_rows
+        self._derive: Callable[[], tuple[Any, ...]] | None = derive
+        self._parts: tuple[Any, ...] = ()
+
+    @classmethod
+    def of(cls, value: ca.Function, jac: ca.Function, hess: ca.Function, n_rows: int,
+           jac_rows: np.ndarray, jac_cols: np.ndarray, hess_rows: np.ndarray,
+           hess_cols: np.ndarray) -> _Kernel:
+        """A kernel whose derivatives exist already."""
+        parts = (jac, hess, jac_rows, jac_cols, hess_rows, hess_cols)
+        return cls(value, n_rows, lambda: parts)
+
+    def _part(self, i: int) -> Any:
+        if self._derive is not None:
+            self._parts, self._derive = self._derive(), None
+        return self._parts[i]
+
+    @property
+    def jac(self) -> ca.Function:
+        """Jacobian nonzeros ``(w, q) -> nz``."""
+        return self._part(0)
+
+    @property
+    def hess(self) -> ca.Function:
+        """Upper-triangular Lagrangian-Hessian nonzeros ``(w, lam, q) -> nz``."""
+        return self._part(1)
+
+    @property
+    def jac_rows(self) -> np.ndarray:
+        """Local row of every Jacobian nonzero."""
+        return self._part(2)
+
+    @property
+    def jac_cols(self) -> np.ndarray:
+        """Local column of every Jacobian nonzero."""
+        return self._part(3)
+
+    @property
+    def hess_rows(self) -> np.ndarray:
+        """Local row of every Hessian nonzero."""
+        return self._part(4)
+
+    @property
+    def hess_cols(self) -> np.ndarray:
+        """Local column of every Hessian nonzero."""
+        return self._part(5)
 
 
 def _make_kernel(name: str, w: ca.SX, rows: ca.SX, q: ca.SX | None = None) -> _Kernel:
-    """Value, Jacobian nonzeros and upper-triangular Hessian nonzeros of ``rows(w; q)``."""
+    """Value, Jacobian nonzeros and upper-triangular Hessian nonzeros of ``rows(w; q)``
+    (the last two made on first use)."""
     q = ca.SX.sym("q", 0, 1) if q is None else q
-    lam = ca.SX.sym("lam", rows.numel())
-    jac = ca.jacobian(rows, w)
-    jsp = jac.sparsity()
-    jr, jc = jsp.get_triplet()
-    hess = ca.triu(ca.hessian(ca.dot(lam, rows), w)[0])
-    hsp = hess.sparsity()
-    hr, hc = hsp.get_triplet()
-    return _Kernel(
-        value=ca.Function(f"{name}_g", [w, q], [rows]),
-        jac=ca.Function(f"{name}_j", [w, q], [jac.nz[:] if jsp.nnz() else ca.SX(0, 1)]),
-        hess=ca.Function(
-            f"{name}_h", [w, lam, q], [hess.nz[:] if hsp.nnz() else ca.SX(0, 1)]
-        ),
-        n_rows=rows.numel(),
-        jac_rows=np.asarray(jr, dtype=np.int64),
-        jac_cols=np.asarray(jc, dtype=np.int64),
-        hess_rows=np.asarray(hr, dtype=np.int64),
-        hess_cols=np.asarray(hc, dtype=np.int64),
-    )
+
+    def derive() -> tuple[Any, ...]:
+        lam = ca.SX.sym("lam", rows.numel())
+        jac = ca.jacobian(rows, w)
+        jsp = jac.sparsity()
+        jr, jc = jsp.get_triplet()
+        hess = ca.triu(ca.hessian(ca.dot(lam, rows), w)[0])
+        hsp = hess.sparsity()
+        hr, hc = hsp.get_triplet()
+        return (
+            ca.Function(f"{name}_j", [w, q], [jac.nz[:] if jsp.nnz() else ca.SX(0, 1)]),
+            ca.Function(f"{name}_h", [w, lam, q], [hess.nz[:] if hsp.nnz() else ca.SX(0, 1)]),
+            np.asarray(jr, dtype=np.int64),
+            np.asarray(jc, dtype=np.int64),
+            np.asarray(hr, dtype=np.int64),
+            np.asarray(hc, dtype=np.int64),
+        )
+
+    return _Kernel(ca.Function(f"{name}_g", [w, q], [rows]), rows.numel(), derive)
 
 
 def _vcat(parts: list[Any]) -> Any:

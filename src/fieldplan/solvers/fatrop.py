@@ -356,8 +356,8 @@ def c_stage_kernel(s: Shape) -> _Kernel:
     path = _stage_library(s)
     value, jac, hess = (ca.external(name, str(path)) for name in stage_c.NAMES[:3])
     pat = stage_c.pattern(s)
-    return _Kernel(value, jac, hess, s.nx, pat.jac_rows, pat.jac_cols, pat.hess_rows,
-                   pat.hess_cols)
+    return _Kernel.of(value, jac, hess, s.nx, pat.jac_rows, pat.jac_cols, pat.hess_rows,
+                      pat.hess_cols)
 
 
 def _sx_vjp(value: ca.Function, wrt: int) -> ca.Function:
