@@ -254,7 +254,7 @@ class Plan:
         path
             The plan file; :func:`load_plan` reads it back.
         """
-        atomic_write_text(path, json.dumps(_finite(self.to_dict()), indent=1))
+        atomic_write_text(path, _plan_json(_finite(self.to_dict())))
 
     def reference_csv(self) -> str:
         """Every object's reference trajectory at the sample time, as CSV text.
@@ -291,6 +291,20 @@ class Plan:
             The CSV file.
         """
         atomic_write_text(path, self.reference_csv())
+
+
+#: Keys of a plan file written on one line each: json's C encoder writes them (with
+#: ``indent`` set, json runs its pure-Python encoder: 75 ms against 38 ms on eight balls).
+_ARRAY_KEYS = frozenset({"times", "states", "forces", "commands", "actuators", "duals"})
+
+
+def _plan_json(doc: Mapping[str, Any]) -> str:
+    """The plan file's text: one top-level key per line, the arrays compact, the rest
+    indented."""
+    parts = [f" {json.dumps(k)}: " + (json.dumps(v) if k in _ARRAY_KEYS
+                                      else json.dumps(v, indent=1).replace("\n", "\n "))
+             for k, v in doc.items()]
+    return "{\n" + ",\n".join(parts) + "\n}\n"
 
 
 def _duals_doc(duals: Mapping[str, Any]) -> dict[str, Any]:
