@@ -126,6 +126,29 @@ def test_warm_start_after_moving_one_start(two_ball_swap):
     assert warm.cost <= again_cold.cost * 1.05
 
 
+def test_a_moved_start_bends_the_old_path_only_near_the_start(two_ball_swap):
+    """The start's change fades out over the first START_FADE of the horizon: beyond it the
+    guess is the old plan's path, before it a linear blend."""
+    from fieldplan.initializers.warm import START_FADE
+
+    cold = plan_scenario(two_ball_swap)
+    doc = two_ball_swap.to_dict()
+    doc["objects"][0]["start"][1] += 0.004
+    moved = scenario_from_dict(doc)
+    guess = guess_from_plan(moved, cold, cold.commands.shape[1])
+    n = len(cold.times)
+    s = np.linspace(0.0, 1.0, n)
+    pos, old = guess.states[..., 0::2], cold.positions()
+    np.testing.assert_allclose(pos[0, 0], moved.objects[0].start)
+    far = s >= START_FADE
+    assert far.sum() > n // 2
+    np.testing.assert_allclose(pos[far], old[far])
+    k = int(np.argmax(s >= START_FADE / 2))  # about half-way through the fade
+    expected = old[k, 0] + (1 - s[k] / START_FADE) * np.array([0.0, 0.004])
+    np.testing.assert_allclose(pos[k, 0], expected, atol=1e-12)
+    np.testing.assert_allclose(pos[:, 1], old[:, 1])  # the other ball did not move
+
+
 def test_same_scenario_seed_and_method_give_the_same_plan_bit_for_bit(two_ball_swap):
     a = plan_scenario(two_ball_swap, init="rrt", seed=3)
     b = plan_scenario(two_ball_swap, init="rrt", seed=3)

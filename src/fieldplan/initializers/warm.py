@@ -2,10 +2,11 @@
 
 For replanning after a small change of a start or a goal: the old positions are
 re-timed onto the new knot grid, and each object's path is bent linearly so that it starts
-at the new start and ends at the new goal (``p(s) + (1 - s) dstart + s dgoal``). The old
-commands are re-timed too, so the solver starts near the old optimum; on the same knot grid
-and horizon the old plan's multipliers (:attr:`~fieldplan.plan.Plan.duals`) go along, for a
-primal-dual warm start.
+at the new start and ends at the new goal (``p(s) + w(s) dstart + s dgoal``, where the
+start's change fades out over the first :data:`START_FADE` of the horizon, ``w(s) = max(0,
+1 - s / START_FADE)``). The old commands are re-timed too, so the solver starts near the
+old optimum; on the same knot grid and horizon the old plan's multipliers
+(:attr:`~fieldplan.plan.Plan.duals`) go along, for a primal-dual warm start.
 """
 
 from __future__ import annotations
@@ -19,6 +20,14 @@ from ..notation import interleave
 from ..plan import Plan
 from ..scenario import Scenario
 from . import InitialGuess
+
+#: A moved start bends the old path over this fraction of the horizon only (linearly fading
+#: out), not over all of it. Measured with the riccati method, each start moved by 5 mm in a
+#: random direction: on the eight-ball benchmark (one move per ball) 288 iterations in
+#: all against 437 with the bend over the whole horizon (0.05: 374, 0.2: 331, 0.3: 302, the
+#: start knot alone: 305), the same summed cost; on 13 moves in six generated scenarios of
+#: 4-8 balls, 275 against 354 (at most one more on any move), the same costs.
+START_FADE = 0.1
 
 
 def _retime(values: np.ndarray, n_new: int) -> np.ndarray:
@@ -56,7 +65,8 @@ def guess_from_plan(scenario: Scenario, plan: Plan, n_actuators: int) -> Initial
             inside = np.linalg.norm(pos[-1, j] - np.asarray(o.goal)) <= o.goal_tolerance
             if inside:
                 d_goal[j] = 0.0
-    pos = pos + (1 - s) * d_start[None] + s * d_goal[None]
+    fade = np.clip(1.0 - s / START_FADE, 0.0, 1.0)  # the start's change, only near the start
+    pos = pos + fade * d_start[None] + s * d_goal[None]
     scale = plan.horizon / horizon
     vel = _retime(plan.velocities(), n) * scale
     vel[0] = [o.start_velocity for o in scenario.objects]
