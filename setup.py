@@ -12,10 +12,15 @@ run time fieldplan then says in one line that it uses the wheel's copy.
 
 ``FIELDPLAN_BLASFEO_TARGET`` overrides the target (e.g. ``GENERIC``);
 ``FIELDPLAN_BLASFEO=off`` skips the build.
+
+An editable install also compiles the package's sources to bytecode, as pip does for a
+regular install: where ``PYTHONDONTWRITEBYTECODE`` is set, Python would otherwise compile
+every module again at each start (on the main job about 0.08 s of a 1.7 s command).
 """
 
 from __future__ import annotations
 
+import compileall
 import hashlib
 import json
 import os
@@ -123,6 +128,8 @@ class BuildBlasfeo(build_ext):
         pkg = Path(self.get_ext_fullpath("fieldplan._blasfeo._stamp")).parent
         if self.inplace:
             pkg = HERE / "src" / "fieldplan" / "_blasfeo"
+            # editable: the sources are used in place; a regular install's bytecode is pip's
+            compileall.compile_dir(str(HERE / "src" / "fieldplan"), quiet=2)
         pkg.mkdir(parents=True, exist_ok=True)
         stamp = pkg / "BUILD"
         want = {"version": VERSION, "target": choose_target()}
