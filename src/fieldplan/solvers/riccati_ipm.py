@@ -214,6 +214,7 @@ def solve_ipm(
     if np.any(held[1:-1]):
         raise ValueError("the riccati method holds states only at the first and last knots")
     free_x = ~held
+    eye_idx = np.arange(nx)
     fixed_last = held[-1]
     bx = _Box(xl, xu, free_x)
     bv = _Box(v_bounds[0], v_bounds[1], np.ones_like(v0, dtype=bool))
@@ -350,8 +351,8 @@ def solve_ipm(
         n_lq = 0
         while step is None:
             n_lq += 1
-            diag = np.where(free_x, sx + delta, 0.0)
-            Qk = Q + diag[:, :, None] * np.eye(nx)[None]
+            Qk = Q.copy()  # + diag(Sigma_x + delta) on the free states (same sums as Q + D I)
+            Qk[:, eye_idx, eye_idx] += np.where(free_x, sx + delta, 0.0)
             pb = LqProblem(Qk, q, S, 2.0 + sv + delta, r, A, G, h, gam, fixed_last,
                            np.zeros(int(fixed_last.sum())))
             try:
