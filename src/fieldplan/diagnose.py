@@ -4,6 +4,7 @@ violated in the best iterate of a solve that failed."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +43,20 @@ def peak_force(scenario: Scenario, j: int, samples: int = 41,
     return best + field.force_scale(j)
 
 
+#: Samples per axis of the pre-check's first, coarse bound: every 4th of ``peak_force``'s 41.
+COARSE_SAMPLES = 11
+
+
+def _need(o: Any, dist: float, f: float) -> tuple[float, str]:
+    """The least time object ``o`` needs for ``dist`` with at most the force ``f``, and the
+    limit in words."""
+    if o.body == "overdamped":
+        return dist * o.drag / f, f"at most {f / o.drag * 1e3:.3g} mm/s"
+    a = f / o.effective_mass
+    v0 = float(np.linalg.norm(o.start_velocity)) + float(np.linalg.norm(o.goal_velocity))
+    return 2.0 * math.sqrt(dist / a) - v0 / a, f"at most {a:.3g} m/s^2"
+
+
 def precheck(scenario: Scenario) -> list[str]:
     """Objects that provably cannot reach their goal in the horizon.
 
@@ -60,17 +75,16 @@ def precheck(scenario: Scenario) -> list[str]:
         dist = float(np.linalg.norm(np.subtract(o.goal, o.start))) - o.goal_tolerance
         if dist <= 0:
             continue
+        # the bound on every 4th point of the grid first: it is at most the whole grid's, so
+        # an object that can reach its goal with it can with the whole grid's too (and the
+        # whole grid, 16 times the points, is evaluated only for the others)
+        coarse = peak_force(scenario, j, samples=COARSE_SAMPLES, model=model)
+        if coarse is None or coarse <= 0 or _need(o, dist, coarse)[0] <= horizon:
+            continue
         f = peak_force(scenario, j, model=model)
         if f is None or f <= 0:
             continue
-        if o.body == "overdamped":
-            need = dist * o.drag / f
-            what = f"at most {f / o.drag * 1e3:.3g} mm/s"
-        else:
-            a = f / o.effective_mass
-            v0 = float(np.linalg.norm(o.start_velocity)) + float(np.linalg.norm(o.goal_velocity))
-            need = 2.0 * math.sqrt(dist / a) - v0 / a
-            what = f"at most {a:.3g} m/s^2"
+        need, what = _need(o, dist, f)
         if need > horizon:
             lo_b, hi_b = scenario.platform.command_bounds
             out.append(
