@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 
 INTEGRATORS = ("rk4", "euler")
 HOLDS = ("force", "command")
-INITS = ("rrt", "linear")
+INITS = ("rrt", "linear", "prioritized")
 METHODS = ("auto", "riccati", "fatrop", "fast", "baseline")
 #: Largest number of knots and of actuators along one axis a scenario may ask for.
 MAX_KNOTS = 100_000

@@ -46,7 +46,8 @@ def make_guess(
     name = init or scenario.plan.init
     seed = scenario.plan.seed if seed is None else seed
     n = scenario.plan.n_knots
-    positions = get_initializer(name).positions(scenario, n, seed)
+    initializer = get_initializer(name)
+    positions = initializer.positions(scenario, n, seed)
     p = scenario.plan
     horizon = p.horizon if p.horizon is not None else 0.5 * float(p.max_horizon or 1.0)
     states = states_from_positions(positions, horizon)
@@ -65,7 +66,7 @@ def make_guess(
         commands=commands,
         forces=np.zeros((n - 1, m, d)),
         horizon=horizon,
-        init=name,
+        init=getattr(initializer, "label", name),  # e.g. the rrt's fall-back
         time=time.perf_counter() - t0,
     )
 

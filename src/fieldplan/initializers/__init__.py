@@ -71,13 +71,17 @@ class LinearInitializer:
 
 
 def get_initializer(name: str) -> Initializer:
-    """The initializer called ``name`` (``"linear"`` or ``"rrt"``)."""
+    """The initializer called ``name`` (``"linear"``, ``"rrt"`` or ``"prioritized"``)."""
     if name == "linear":
         return LinearInitializer()
     if name == "rrt":
         from .rrt import RRTInitializer
 
         return RRTInitializer()
+    if name == "prioritized":
+        from .prioritized import PrioritizedInitializer
+
+        return PrioritizedInitializer()
     raise ValueError(f"unknown initializer {name!r}")
 
 

@@ -12,6 +12,7 @@ eq. (24) allows at every knot. This stays deterministic.
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,8 @@ import numpy as np
 from ..notation import pair_indices
 from ..scenario import Scenario
 from .rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
+
+logger = logging.getLogger(__name__)
 
 #: Clearance the straightened paths keep beyond ``r_k + r_l + r_eps`` at every knot, as a
 #: fraction of ``r_k + r_l + r_eps``.
@@ -160,9 +163,17 @@ def _obstacle_checks(scenario: Scenario) -> list[Any] | None:
 
 
 class RRTInitializer:
-    """Collision-free paths in the joint configuration space (OMPL RRT-Connect)."""
+    """Collision-free paths in the joint configuration space (OMPL RRT-Connect).
+
+    Where the joint planner finds no path in any of its ``tries`` (e.g. 32 balls: a
+    64-dimensional space), the prioritized planner
+    (:class:`~fieldplan.initializers.prioritized.PrioritizedInitializer`) is asked
+    instead, if ``fallback``; :attr:`label` then says so (the planning log shows it).
+    """
 
     name = "rrt"
+    #: What produced the last positions: ``"rrt"``, or the fall-back's description.
+    label = "rrt"
 
     def __init__(
         self,
@@ -170,11 +181,15 @@ class RRTInitializer:
         planner: str = "rrtconnect",
         tries: int = 8,
         straighten: bool = True,
+        fallback: bool = True,
+        fallback_time_limit: float = 2.0,
     ):
         self.time_limit = time_limit
         self.planner = planner
         self.tries = tries
         self.straighten = straighten
+        self.fallback = fallback
+        self.fallback_time_limit = fallback_time_limit
 
     def best_path(self, scenario: Scenario, seed: int) -> JointPath:
         """The shortest of ``tries`` joint paths planned with seeds ``seed, seed + 1, ...``."""
@@ -208,7 +223,26 @@ class RRTInitializer:
         return best
 
     def positions(self, scenario: Scenario, n_knots: int, seed: int) -> np.ndarray:
-        pos = sample_path(self.best_path(scenario, seed), n_knots)
+        try:
+            path = self.best_path(scenario, seed)
+        except RRTFailure as exc:
+            if not self.fallback:
+                raise
+            from .prioritized import PrioritizedInitializer
+
+            logger.info("joint RRT found no path (%s); planning prioritized instead", exc)
+            try:
+                pos = PrioritizedInitializer(
+                    time_limit=self.fallback_time_limit, straighten=self.straighten
+                ).positions(
+                    scenario, n_knots, seed
+                )
+            except RRTFailure as again:
+                raise RRTFailure(f"{exc} The prioritized fall-back failed too: {again}") from None
+            self.label = "prioritized: the joint rrt found no path"
+            return pos
+        self.label = "rrt"
+        pos = sample_path(path, n_knots)
         if self.straighten:
             pos = straighten_paths(scenario, pos)
         return pos
