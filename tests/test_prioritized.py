@@ -144,3 +144,12 @@ def test_rrt_fallback_failing_too_raises_both(monkeypatch):
     monkeypatch.setattr(rrt_module, "plan_joint_path", _joint_fails)
     with pytest.raises(RRTFailure, match="no exact.*prioritized fall-back failed too"):
         RRTInitializer(fallback_time_limit=0.05).positions(corridor(0.001), 21, 0)
+
+
+def test_rrt_plans_prioritized_above_its_joint_limit(monkeypatch):
+    monkeypatch.setattr(rrt_module, "plan_joint_path", _joint_fails)  # must not be called
+    s = problems.swap_line(3)
+    ini = RRTInitializer(joint_max_objects=2)
+    pos = ini.positions(s, s.plan.n_knots, 0)
+    assert ini.label == "prioritized: more than 2 objects for the joint rrt"
+    assert knot_problems(s, pos) == []

@@ -23,6 +23,10 @@ from .rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
 
 logger = logging.getLogger(__name__)
 
+#: Above this many objects the rrt initializer plans prioritized without trying the joint
+#: RRT (which found no path for 32 balls in 8 tries of 10 s; 16 balls took 24 s).
+JOINT_MAX_OBJECTS = 16
+
 #: Clearance the straightened paths keep beyond ``r_k + r_l + r_eps`` at every knot, as a
 #: fraction of ``r_k + r_l + r_eps``.
 STRAIGHTEN_CLEARANCE = 0.05
@@ -169,6 +173,8 @@ class RRTInitializer:
     64-dimensional space), the prioritized planner
     (:class:`~fieldplan.initializers.prioritized.PrioritizedInitializer`) is asked
     instead, if ``fallback``; :attr:`label` then says so (the planning log shows it).
+    Above ``joint_max_objects`` objects the joint planner is not tried at all (measured on
+    the border swaps: 16 balls found a joint path in 24 s, 32 balls none in 8 tries, 80 s).
     """
 
     name = "rrt"
@@ -183,6 +189,7 @@ class RRTInitializer:
         straighten: bool = True,
         fallback: bool = True,
         fallback_time_limit: float = 2.0,
+        joint_max_objects: int = JOINT_MAX_OBJECTS,
     ):
         self.time_limit = time_limit
         self.planner = planner
@@ -190,6 +197,7 @@ class RRTInitializer:
         self.straighten = straighten
         self.fallback = fallback
         self.fallback_time_limit = fallback_time_limit
+        self.joint_max_objects = joint_max_objects
 
     def best_path(self, scenario: Scenario, seed: int) -> JointPath:
         """The shortest of ``tries`` joint paths planned with seeds ``seed, seed + 1, ...``."""
@@ -222,25 +230,33 @@ class RRTInitializer:
             raise last_error
         return best
 
+    def _prioritized(
+        self, scenario: Scenario, n_knots: int, seed: int, why: str, joint_error: str = ""
+    ) -> np.ndarray:
+        from .prioritized import PrioritizedInitializer
+
+        logger.info("rrt initializer: %s; planning prioritized instead", why)
+        try:
+            pos = PrioritizedInitializer(
+                time_limit=self.fallback_time_limit, straighten=self.straighten
+            ).positions(scenario, n_knots, seed)
+        except RRTFailure as again:
+            head = f"{joint_error} The prioritized fall-back failed too: " if joint_error else ""
+            raise RRTFailure(f"{head}{again}") from None
+        self.label = f"prioritized: {why}"
+        return pos
+
     def positions(self, scenario: Scenario, n_knots: int, seed: int) -> np.ndarray:
+        if self.fallback and scenario.n_objects > self.joint_max_objects:
+            why = f"more than {self.joint_max_objects} objects for the joint rrt"
+            return self._prioritized(scenario, n_knots, seed, why)
         try:
             path = self.best_path(scenario, seed)
         except RRTFailure as exc:
             if not self.fallback:
                 raise
-            from .prioritized import PrioritizedInitializer
-
-            logger.info("joint RRT found no path (%s); planning prioritized instead", exc)
-            try:
-                pos = PrioritizedInitializer(
-                    time_limit=self.fallback_time_limit, straighten=self.straighten
-                ).positions(
-                    scenario, n_knots, seed
-                )
-            except RRTFailure as again:
-                raise RRTFailure(f"{exc} The prioritized fall-back failed too: {again}") from None
-            self.label = "prioritized: the joint rrt found no path"
-            return pos
+            why = "the joint rrt found no path"
+            return self._prioritized(scenario, n_knots, seed, why, str(exc))
         self.label = "rrt"
         pos = sample_path(path, n_knots)
         if self.straighten:
