@@ -301,7 +301,7 @@ class PlanOptions:
     Parameters
     ----------
     init
-        ``"rrt"`` or ``"linear"`` initialization (Algorithm 1).
+        ``"rrt"``, ``"linear"`` or ``"prioritized"`` initialization (Algorithm 1).
     method
         ``"auto"`` (the fastest that handles the scenario), ``"fatrop"``, ``"fast"`` or
         ``"baseline"`` NLP method.

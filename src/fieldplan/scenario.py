@@ -193,7 +193,7 @@ class PlanSettings:
     safety_margin
         ``r_eps`` of paper eq. (24), m.
     init
-        ``"rrt"`` or ``"linear"`` initialization (Algorithm 1).
+        ``"rrt"``, ``"linear"`` or ``"prioritized"`` initialization (Algorithm 1).
     seed
         Seed of every random choice (RRT).
     method
