@@ -24,8 +24,12 @@ from .rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
 logger = logging.getLogger(__name__)
 
 #: Above this many objects the rrt initializer plans prioritized without trying the joint
-#: RRT (which found no path for 32 balls in 8 tries of 10 s; 16 balls took 24 s).
-JOINT_MAX_OBJECTS = 16
+#: RRT. Measured on the border swaps with the riccati method: 12 balls (10 x 10 coils, 3 s)
+#: joint 13.8 s in all, cost 3.623, prioritized 9.5 s, cost 3.754; 16 balls (12 x 12, 4 s)
+#: joint 68.8 s, cost 6.961 (its start alone 25 s), prioritized 34.0 s, cost 2.733; 32 balls:
+#: the joint RRT found no path in 8 tries of 10 s. Eight balls keep the joint RRT (the main
+#: job: cost 5.863 in 1.9 s, prioritized 5.911 in 2.6 s).
+JOINT_MAX_OBJECTS = 12
 
 #: Clearance the straightened paths keep beyond ``r_k + r_l + r_eps`` at every knot, as a
 #: fraction of ``r_k + r_l + r_eps``.
@@ -173,8 +177,8 @@ class RRTInitializer:
     64-dimensional space), the prioritized planner
     (:class:`~fieldplan.initializers.prioritized.PrioritizedInitializer`) is asked
     instead, if ``fallback``; :attr:`label` then says so (the planning log shows it).
-    Above ``joint_max_objects`` objects the joint planner is not tried at all (measured on
-    the border swaps: 16 balls found a joint path in 24 s, 32 balls none in 8 tries, 80 s).
+    Above ``joint_max_objects`` objects the joint planner is not tried at all (see
+    :data:`JOINT_MAX_OBJECTS`).
     """
 
     name = "rrt"
