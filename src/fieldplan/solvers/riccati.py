@@ -34,6 +34,7 @@ from .fatrop import MIN_TOL, MU_INIT, MU_WARM, Shape, StageLayout, parameters, p
 from .riccati_ipm import IpmOptions, IpmResult, LqSolver, solve_ipm
 from .riccati_lq import solve_lq
 from .riccati_ocp import OcpData
+from .riccati_rounds import screened_stage, solve_rounds
 from .transcription import Transcription
 
 #: Statuses that end the solve as the user asked (kept, no fallback).
@@ -168,8 +169,10 @@ def solve_riccati(
         return False
 
     try:
-        res: IpmResult = solve_ipm(o, x0, v0, (xl, xu), (vl, vu), opts, lq=lq,
-                                   callback=callback, warm=warm, stage=stage)
+        res: IpmResult
+        res, extra["screening"] = solve_rounds(scenario, o, x0, v0, (xl, xu), (vl, vu), opts,
+                                               screened_stage(o, stage), lq, callback, warm,
+                                               ipm=solve_ipm)
     except ValueError as exc:  # states held elsewhere than at the ends: the fallback's
         res = IpmResult(x0, v0, "Not_Handled", 0, np.zeros(0), np.zeros(0))
         extra["riccati_refused"] = str(exc)

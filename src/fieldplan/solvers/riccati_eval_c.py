@@ -400,7 +400,7 @@ def _f64(a: np.ndarray) -> np.ndarray:
 class CompiledStage:
     """The evaluation of :mod:`fieldplan.solvers.riccati_ocp` in compiled C: the same
     results (to rounding), each method one call into the library. Every result is a new
-    array.
+    array, unless ``reuse``.
 
     Parameters
     ----------
@@ -408,12 +408,19 @@ class CompiledStage:
         The problem's values (dimension ``D <= 4``).
     path
         The compiled library (:func:`library_path`).
+    reuse
+        Write the results of :meth:`derivatives`, :meth:`path` and :meth:`path_hessian`
+        into the same arrays at every call (a result is valid until the next call of the
+        same method). On 32 balls (N = 601) these are about 0.7 GB, which a new allocation
+        at every call first has to fault in.
     """
 
-    def __init__(self, o: ocp.OcpData, path: Path) -> None:
+    def __init__(self, o: ocp.OcpData, path: Path, reuse: bool = False) -> None:
         if o.dim > DMAX:
             raise ValueError(f"the compiled evaluation takes D <= {DMAX}, not {o.dim}")
         self.o = o
+        self.reuse = reuse
+        self._buffers: dict[str, np.ndarray] = {}
         lib = _load(path)
         self._step, self._deriv = lib.rc_step, lib.rc_derivatives
         self._path, self._hess = lib.rc_path, lib.rc_path_hessian
@@ -433,6 +440,15 @@ class CompiledStage:
             o.c, gp, gv, o.s_p**2 / dmin2, 2 * o.s_p**2 / dmin2,
             _f64(o.goal_center).reshape(-1), 1.0 / tol2, -2 * o.s_p**2 / tol2]))
         self._pi, self._pd = self._iz.ctypes.data, self._dz.ctypes.data
+
+    def _out(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        """An output array: the kept one of this name and shape where ``reuse``."""
+        if not self.reuse:
+            return np.empty(shape)
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._buffers[name] = np.empty(shape)
+        return buf
 
     def _stage_args(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, v = _f64(x), _f64(v)
@@ -482,11 +498,11 @@ class CompiledStage:
         if lam.shape != x.shape:
             raise ValueError(f"multipliers {x.shape} expected, not {lam.shape}")
         k, nx, a = x.shape[0], self.o.nx, self.n_actuators
-        phi = np.empty_like(x)
-        jac = np.empty((k, nx, nx))
-        g = np.empty((k, self.o.n_forces, a))
-        s = np.empty((k, a, nx))
-        q = np.empty((k, nx, nx))
+        phi = self._out("phi", (k, nx))
+        jac = self._out("A", (k, nx, nx))
+        g = self._out("G", (k, self.o.n_forces, a))
+        s = self._out("S", (k, a, nx))
+        q = self._out("Q", (k, nx, nx))
         self._deriv(self._pi, self._pd, k, x.ctypes.data, v.ctypes.data, lam.ctypes.data,
                     phi.ctypes.data, jac.ctypes.data, g.ctypes.data, s.ctypes.data,
                     q.ctypes.data)
@@ -497,8 +513,8 @@ class CompiledStage:
         (:func:`fieldplan.solvers.riccati_ocp.path_rows`)."""
         x = self._knots(x)
         n = x.shape[0]
-        value = np.empty((n, self.n_rows))
-        jac = np.empty((n, self.n_rows, self.o.nx))
+        value = self._out("value", (n, self.n_rows))
+        jac = self._out("J", (n, self.n_rows, self.o.nx))
         self._path(self._pi, self._pd, n, int(last), x.ctypes.data, value.ctypes.data,
                    jac.ctypes.data)
         return ocp.PathRows(value, jac)
@@ -542,7 +558,7 @@ class CompiledStage:
         if not ok or y.shape != (n, self.n_rows) or sig.shape != (n, self.n_rows):
             raise ValueError(f"rows ({n}, {self.n_rows}) expected, not {y.shape}, "
                              f"{sig.shape}")
-        out = np.empty((n, self.o.nx, self.o.nx))
+        out = self._out("H", (n, self.o.nx, self.o.nx))
         self._hess(self._pi, self._pd, n, int(last), mode, src.ctypes.data, y.ctypes.data,
                    sig.ctypes.data, out.ctypes.data)
         return out
