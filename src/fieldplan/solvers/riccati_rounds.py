@@ -33,11 +33,20 @@ from .fast_ipopt import _clearances, screen_pairs
 from .riccati_ipm import Callback, IpmOptions, IpmResult, LqSolver, solve_ipm
 
 #: Pairs whose clearance (center distance minus ``r_k + r_l + r_eps``) along the start comes
-#: below this many actuator pitches get collision rows (the fast method's default).
+#: below this many actuator pitches get collision rows. Measured on sixteen balls (12 x 12
+#: coils, N = 401, linear start; one round each, all verified), pitches: rows, iterations,
+#: cost: 1: 28, 166, 2.767; 2: 42, 238, 2.764; 2.5: 54, 223, 2.764; 3: 66, 65, 2.764;
+#: 4: 80, 70, 2.905; 5: 92, 92, 2.905; every pair: 120, 114, 3.632. The iterations depend
+#: on the distance irregularly (the inertia correction took 46 to 214 of them); the cost
+#: is lower with any screening.
 SCREEN_DISTANCE = 3.0
 #: Screened solves before every pair is constrained.
 MAX_ROUNDS = 4
 #: Screening is used from this many objects on (below, every pair is constrained).
+#: Measured from two objects on (3 pitches): the main job (``examples/rearrange8.toml``)
+#: 73 iterations, cost 5.934 against 62 and 5.863; the 16-scenario sweep of 2-8 balls
+#: (``fieldplan sweep --count 16 --objects 2 8 --seed 11``) 1387 iterations, summed cost
+#: 41.87 against 1303 and 42.56 (12 of 16 identical; all verified).
 SCREEN_MIN_OBJECTS = 9
 #: A left-out pair is violated when its clearance on the result is below this (m).
 VIOLATION = 1e-9
