@@ -50,6 +50,9 @@ MAX_ROUNDS = 4
 SCREEN_MIN_OBJECTS = 9
 #: A left-out pair is violated when its clearance on the result is below this (m).
 VIOLATION = 1e-9
+#: A warm start's pair is active where its multiplier exceeds this somewhere (an inactive
+#: row's multiplier ends near ``mu / s``, about ``tol / 10``).
+ACTIVE = 1e-5
 #: Barrier parameter and bound push of a round warm-started from the previous one.
 WARM_MU = 1e-4
 WARM_PUSH = 1e-6
@@ -128,7 +131,7 @@ def initial_pairs(scenario: Scenario, o: ocp.OcpData, x: np.ndarray,
     keep = np.array([p in near for p in all_pairs], dtype=bool)
     y = None if warm is None else warm.get("y")
     if y is not None and np.ndim(y) == 2 and np.shape(y)[1] >= len(all_pairs):
-        keep |= np.any(np.asarray(y)[:, :len(all_pairs)] > 0, axis=0)
+        keep |= np.any(np.asarray(y)[:, :len(all_pairs)] > ACTIVE, axis=0)
     return np.flatnonzero(keep)
 
 
