@@ -257,11 +257,17 @@ def fast_ipopt_options(scenario: Scenario, deadline: float | None = None) -> dic
     return opts
 
 
-def initial_point(tr: Transcription, guess: InitialGuess) -> tuple[np.ndarray, bool]:
+def initial_point(tr: Transcription, guess: InitialGuess, allocate: bool | None = None
+                  ) -> tuple[np.ndarray, bool]:
     """The method's warm start (step 1 above) as a decision vector of ``tr``, and whether
-    it comes from an earlier plan (whose states and commands are kept as they are)."""
+    it comes from an earlier plan (whose states and commands are kept as they are).
+
+    ``allocate``: start the commands at the allocation of the paths' forces (``None``: as
+    the method's settings say), else at the guess's (zero in Algorithm 1)."""
     scenario = tr.scenario
     settings = tr.options["_fast"].settings
+    if allocate is None:
+        allocate = settings.allocate
     positions = guess.states[..., 0::2]
     from_plan = guess.init.startswith("warm")  # a plan's own states and commands: keep them
     if scenario.n_objects > 1 and not from_plan:
@@ -275,7 +281,7 @@ def initial_point(tr: Transcription, guess: InitialGuess) -> tuple[np.ndarray, b
         if settings.retime:
             positions = retime_paths(positions)
         states = states_from_positions(positions, guess.horizon)
-        if settings.allocate and tr.model.field.linear_in_command:
+        if allocate and tr.model.field.linear_in_command:
             commands = allocated_commands(tr.model, states, guess.horizon)
     return np.clip(tr.pack(states, commands, None, guess.horizon), tr.lbx, tr.ubx), from_plan
 

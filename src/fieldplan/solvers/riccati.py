@@ -37,6 +37,14 @@ from .riccati_ocp import OcpData
 from .riccati_rounds import screened_stage, solve_rounds
 from .transcription import Transcription
 
+#: Whether the commands start at the allocation of the forces the initial paths need (the
+#: fast method's start) rather than at the guess's, zero (Algorithm 1). Measured with the
+#: riccati method on two sweeps of generated scenarios (2-8 balls, RRT start; `fieldplan
+#: sweep --count 24 --seed 21` and `--count 16 --seed 11`), every plan verified: summed cost
+#: 129.3 against 144.2 and 37.5 against 42.6 from zero, iterations 2332 against 2477 and
+#: 1246 against 1303; the main job 73 iterations against 62, cost 5.859 against 5.863.
+ALLOCATE = False
+
 #: Statuses that end the solve as the user asked (kept, no fallback).
 KEPT = ("Solve_Succeeded", "User_Requested_Stop", "Maximum_WallTime_Exceeded",
         "Maximum_Iterations_Exceeded")
@@ -135,7 +143,7 @@ def solve_riccati(
     stage, extra["stage_evaluator"] = stage_evaluator(o, log)
     extra["setup_time"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    z0, from_plan = initial_point(tr, guess)
+    z0, from_plan = initial_point(tr, guess, allocate=ALLOCATE)
     extra["warm_start_time"] = time.perf_counter() - t1
     perm, inverse = lay.from_fast(tr), lay.to_fast(tr)
     x0, v0 = _split(z0[perm], shape)
