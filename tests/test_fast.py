@@ -219,7 +219,7 @@ def test_straighten_keeps_pairs_clear() -> None:
     """The straightening of RRT paths keeps every pair clear at every knot and shortens
     a detour."""
     from fieldplan.initializers.rrt import straighten_paths
-    from fieldplan.solvers.fast_ipopt import _clearances
+    from fieldplan.solvers.fast_ipopt import clearances
 
     s = scenario(*SWAP2)
     n = 51
@@ -232,7 +232,7 @@ def test_straighten_keeps_pairs_clear() -> None:
     lo, hi = s.center_bounds()
     pos = np.clip(pos, lo[None], hi[None])
     out = straighten_paths(s, pos)
-    assert np.all(_clearances(s, out) > 0)
+    assert np.all(clearances(s, out) > 0)
     np.testing.assert_allclose(out[[0, -1]], pos[[0, -1]])
     length = np.sum(np.linalg.norm(np.diff(out, axis=0), axis=2))
     assert length < np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=2))

@@ -73,7 +73,7 @@ def test_a_violated_pair_is_added_and_solved_again(monkeypatch):
     """With no pair constrained at first, the solution runs the head-on pairs through each
     other; the check on every pair adds exactly the violated ones and the next round
     separates them."""
-    from fieldplan.solvers.fast_ipopt import _clearances
+    from fieldplan.solvers.fast_ipopt import clearances
 
     s = _four_balls()
     monkeypatch.setattr(riccati_rounds, "SCREEN_MIN_OBJECTS", 2)
@@ -83,7 +83,7 @@ def test_a_violated_pair_is_added_and_solved_again(monkeypatch):
 
     def recording(o, x0, *args, **kw):
         res = solve(o, x0, *args, **kw)
-        calls.append((len(o.pairs), _clearances(s, riccati_rounds.ocp.positions(o, res.x))))
+        calls.append((len(o.pairs), clearances(s, riccati_rounds.ocp.positions(o, res.x))))
         return res
 
     monkeypatch.setattr(riccati_rounds, "solve_ipm", recording)

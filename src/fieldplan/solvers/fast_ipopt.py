@@ -57,7 +57,7 @@ from .transcription import Transcription
 PATH_KNOTS = (11, 41)
 
 
-def _clearances(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
+def clearances(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
     """``(P,)`` smallest center distance minus ``r_k + r_l + r_eps`` over the knots ``1..``."""
     r = scenario.radii()
     out = []
@@ -73,7 +73,7 @@ def screen_pairs(
 ) -> list[tuple[int, int]]:
     """Pairs whose clearance along ``positions (N, M, D)`` is below ``distance`` (m)."""
     pairs = pair_indices(scenario.n_objects)
-    c = _clearances(scenario, positions)
+    c = clearances(scenario, positions)
     return [pr for pr, ci in zip(pairs, c, strict=True) if ci < distance]
 
 
@@ -437,7 +437,7 @@ def solve_fast(
         new: list[tuple[int, int]] = []
         if len(pairs) < len(all_pairs):
             pos = tr.unpack(z)["states"][..., 0::2]
-            c = _clearances(scenario, pos)
+            c = clearances(scenario, pos)
             have = set(pairs)
             tol = 1e-9
             new = [pr for pr, ci in zip(all_pairs, c, strict=True) if ci < tol and pr not in have]

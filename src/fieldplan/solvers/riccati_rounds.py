@@ -29,7 +29,7 @@ import numpy as np
 
 from ..scenario import Scenario
 from . import riccati_ocp as ocp
-from .fast_ipopt import _clearances, screen_pairs
+from .fast_ipopt import clearances, screen_pairs
 from .riccati_ipm import Callback, IpmOptions, IpmResult, LqSolver, solve_ipm
 
 #: Pairs whose clearance (center distance minus ``r_k + r_l + r_eps``) along the start comes
@@ -120,7 +120,7 @@ def screened(o: ocp.OcpData, pairs: np.ndarray) -> ocp.OcpData:
 
 def pair_clearances(scenario: Scenario, o: ocp.OcpData, x: np.ndarray) -> np.ndarray:
     """``(P,)`` every pair's smallest clearance over the knots ``1..`` of ``x (N, nx)``, m."""
-    return _clearances(scenario, ocp.positions(o, x))
+    return clearances(scenario, ocp.positions(o, x))
 
 
 def initial_pairs(scenario: Scenario, o: ocp.OcpData, x: np.ndarray,
