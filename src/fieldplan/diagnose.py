@@ -79,7 +79,9 @@ def precheck(scenario: Scenario) -> list[str]:
         # an object that can reach its goal with it can with the whole grid's too (and the
         # whole grid, 16 times the points, is evaluated only for the others)
         coarse = peak_force(scenario, j, samples=COARSE_SAMPLES, model=model)
-        if coarse is None or coarse <= 0 or _need(o, dist, coarse)[0] <= horizon:
+        if coarse is None:
+            continue  # no cheap bound for this field
+        if coarse > 0 and _need(o, dist, coarse)[0] <= horizon:
             continue
         f = peak_force(scenario, j, model=model)
         if f is None or f <= 0:
