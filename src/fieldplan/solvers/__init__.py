@@ -151,10 +151,13 @@ class FatropBackend:
         return build_fatrop(scenario, model)
 
 
-#: ``method = "auto"`` passes the riccati method over above this many objects. Measured
-#: (``benchmarks/results/riccati-grid``): sixteen balls on 12 x 12 coils, N = 401, linear
-#: start: riccati 21.9 s at cost 3.63, IPOPT (fast) 106 s at cost 2.76 (+31 %).
-RICCATI_MAX_OBJECTS = 8
+#: ``method = "auto"`` passes the riccati method over above this many objects. Measured on
+#: sixteen balls (12 x 12 coils, N = 401), with its pair screening
+#: (``benchmarks/results/session7-m16-*``): linear start 12.2 s at cost 2.765 against
+#: IPOPT's (fast) 95.9 s at 2.762; rrt start (prioritized at 16) 31.5 s at 2.734 against
+#: 225.9 s at 2.733. Above sixteen it is not measured to the end (32 balls: 700 iterations
+#: in 900 s, not converged).
+RICCATI_MAX_OBJECTS = 16
 
 
 @dataclass(frozen=True)
@@ -173,8 +176,8 @@ class RiccatiBackend:
 
     def not_preferred(self, scenario: Scenario) -> str | None:
         if scenario.n_objects > RICCATI_MAX_OBJECTS:
-            return (f"more than {RICCATI_MAX_OBJECTS} objects (its optimum was costlier than "
-                    "IPOPT's there)")
+            return (f"more than {RICCATI_MAX_OBJECTS} objects (32 balls did not converge in "
+                    "900 s)")
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
