@@ -356,13 +356,7 @@ def plan_prioritized(
     current = [int(k) for k in current]
     restarts = m if restarts is None else restarts
     geometry = _Geometry(radii, margin, lo, hi, tuple(_obstacle_checks(scenario) or ()))
-    problems = [
-        msg
-        for msg in (geometry.explain(starts, "start"), geometry.explain(goals, "goal"))
-        if msg is not None
-    ]
-    if problems:
-        raise RRTFailure(" ".join(problems))
+    geometry.check_ends(starts, goals)
     need_all = radii[:, None] + radii[None, :] + margin
     extra = _REL_TOL * float(need_all.max())
     small = float(need_all.min()) if m > 1 else float(np.min(hi - lo)) / 4.0

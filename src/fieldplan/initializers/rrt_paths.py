@@ -229,6 +229,13 @@ class _Geometry:
             return None
         return f"The {what} configuration is invalid: " + "; ".join(problems) + "."
 
+    def check_ends(self, starts: np.ndarray, goals: np.ndarray) -> None:
+        """Raise :class:`RRTFailure` saying what is wrong with the starts or the goals."""
+        problems = [msg for msg in (self.explain(starts, "start"), self.explain(goals, "goal"))
+                    if msg is not None]
+        if problems:
+            raise RRTFailure(" ".join(problems))
+
     # -- straight motions -----------------------------------------------------------
     def segment_min_distances(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """Exact minimum pairwise distance along straight motions ``p0 -> p1``.
@@ -629,14 +636,7 @@ def plan_joint_path(
         raise ValueError("clearance_pad must be non-negative")
     obstacle_fns = tuple(obstacles) if obstacles is not None else ()
     geometry = _Geometry(radii, float(margin), lower, upper, obstacle_fns, clearance_pad)
-
-    problems = [
-        msg
-        for msg in (geometry.explain(starts, "start"), geometry.explain(goals, "goal"))
-        if msg is not None
-    ]
-    if problems:
-        raise RRTFailure(" ".join(problems))
+    geometry.check_ends(starts, goals)
 
     if geometry.required.size:
         min_required = float(geometry.required.min())
