@@ -672,6 +672,16 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       gemm(nx, nfx, nf, -1.0, Oc, 1, nx, DBc, nfx, 1.0, Pik, nfx, 0);
     }
   }
+  /* Psi's inertia now, before the forward passes: with the stages' count it decides the
+     inertia, and a wrong one needs no step */
+  if (nfx > 0) {
+    memcpy(Psii, Psi, sizeof(double) * (size_t)nfx * nfx);
+    mirror(nfx, Psii, nfx);
+    memcpy(ptmp, Psii, sizeof(double) * (size_t)nfx * nfx);
+    psi_neg = sym_inverse(nfx, ptmp, Psii, ptmp + (size_t)nfx * nfx);
+    if (psi_neg < 0) { ret = 2; goto done; }
+    if (n_neg != psi_neg) { ret = 1; goto done; }
+  }
   /* forward passes: without nu (for the terminal step: dx only), then with it */
   for (int pass = (nfx > 0 ? 0 : 1); pass < 2; pass++) {
     memset(dx, 0, sizeof(double) * nx);
@@ -729,11 +739,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     }
     if (pass == 0) {
       /* nu = Psi^-1 (dx_K[fixed] - e) */
-      memcpy(Psii, Psi, sizeof(double) * (size_t)nfx * nfx);
-      mirror(nfx, Psii, nfx);
-      memcpy(ptmp, Psii, sizeof(double) * (size_t)nfx * nfx);
-      psi_neg = sym_inverse(nfx, ptmp, Psii, ptmp + (size_t)nfx * nfx);
-      if (psi_neg < 0) { ret = 2; goto done; }
       for (int j = 0; j < nfx; j++) nu0[j] = dx[IDX(K, fidx[j], nx)] - e[j];
       for (int i = 0; i < nfx; i++) {
         double s = 0.0;
