@@ -26,7 +26,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 from statistics import median
 from typing import Any
@@ -81,7 +80,6 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     src = SCENARIO.read_text()
-    tomllib.loads(src)
     moves = _moves(SCENARIO, args.shift, args.seed)
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-warm-") as tmp:

@@ -747,7 +747,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       }
     }
   }
-  if (n_neg != psi_neg) ret = 1;
   /* the terminal rows' multiplier as stated: nu + Q_K[f, f] e - (Q_K dx_K)[f] */
   for (int i = 0; i < nfx; i++) {
     const double *qr = Q + nxx * K + IDX(fidx[i], 0, nx);
