@@ -399,7 +399,7 @@ static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
-                 + 2 * (size_t)ns + 64;
+                 + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + 64;
   return per_knot * (size_t)(K + 1) + per_stage * (size_t)K + tmp_n;
 }
 
@@ -479,7 +479,9 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *ev = t; t += nf;
   double *va = t; t += na;
   double *vs = t; t += ns;
-  double *nu0 = t; t += nfx + 1;
+    double *gK = t; t += nfx + 1; /* dx_K[fixed] of the step with nu = 0 (see below) */
+  double *vb = t; t += nx;      /* b_k: dx_{k+1} of that step where dx_k = 0 */
+  double *va2 = t; t += na;
   int n_neg = 0, ret = 0, psi_neg = 0;
   /* terminal cost-to-go: the held components' curvature moved into the gradient */
   double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + nxf * K;
@@ -495,6 +497,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   memset(Pi, 0, sizeof(double) * nxf);
   for (int j = 0; j < nfx; j++) Pi[IDX(fidx[j], j, nfx)] = 1.0;
   memset(Psi, 0, sizeof(double) * (size_t)nfx * nfx);
+  memset(gK, 0, sizeof(double) * (size_t)(nfx + 1));
   for (int k = K - 1; k >= 0; k--) {
     const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k, *Sk = S + (size_t)na * nx * k;
     const double *ck = c + (size_t)nx * k, *rk = r + (size_t)na * k;
@@ -670,9 +673,30 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       gemm(nfx, nfx, nf, 1.0, Bc, 1, nfx, DBc, nfx, 1.0, Psi, nfx, C_LOWER);
       at_x(nx, bs, nfx, Ak, Pin, nfx, Pik, nfx);
       gemm(nx, nfx, nf, -1.0, Oc, 1, nx, DBc, nfx, 1.0, Pik, nfx, 0);
+      /* The step with nu = 0 is affine in dx_k, and Pi_{k+1}^T is its transfer from
+         dx_{k+1} to dx_K[fixed]; so dx_K[fixed] = sum_k Pi_{k+1}^T b_k (dx_0 = 0), b_k =
+         dx_{k+1} where dx_k = 0: the forward pass's formulas with dx_k = 0, here, while
+         the stage is in cache, instead of a second forward pass over all stages. */
+      memcpy(va2, rk, sizeof(double) * (size_t)na);
+      gemv_t(nf, na, Gk, na, ek, 1.0, va2);
+      for (int a = 0; a < na; a++) va2[a] *= rinv[a];
+      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va2);
+      trmv(nf, Li, nf, 1, 1, vf2, vf);
+      trmv(nf, Vt, nf, 1, vflag ? 1 : 0, vf, vf3);
+      for (int f = 0; f < nf; f++) vf3[f] *= D[f];
+      trmv(nf, Vt, 1, nf, vflag ? 2 : 0, vf3, vf2);
+      for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
+      trmv(nf, Li, 1, nf, 2, vf, vf2);
+      gemv_t(nf, na, Gk, na, vf2, 0.0, va);
+      for (int a = 0; a < na; a++) va[a] = rinv[a] * va[a] - va2[a];
+      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
+      memcpy(vb, ck, sizeof(double) * (size_t)nx);
+      for (int f = 0; f < nf; f++)
+        for (int m = 0; m < gcnt[f]; m++) vb[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
+      gemv_t(nx, nfx, Pin, nfx, vb, 1.0, gK);
     }
   }
-  /* Psi's inertia now, before the forward passes: with the stages' count it decides the
+  /* Psi's inertia now, before the forward pass: with the stages' count it decides the
      inertia, and a wrong one needs no step */
   if (nfx > 0) {
     memcpy(Psii, Psi, sizeof(double) * (size_t)nfx * nfx);
@@ -682,70 +706,62 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     if (psi_neg < 0) { ret = 2; goto done; }
     if (n_neg != psi_neg) { ret = 1; goto done; }
   }
-  /* forward passes: without nu (for the terminal step: dx only), then with it */
-  for (int pass = (nfx > 0 ? 0 : 1); pass < 2; pass++) {
-    memset(dx, 0, sizeof(double) * nx);
-    for (int k = 0; k < K; k++) {
-      const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
-      const double *ck = c + (size_t)nx * k;
-      const double *Ek = Es + nfn * k, *rinv = rinvs + (size_t)na * k;
-      const double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
-      const double *Pin = Pis + nxf * (k + 1);
-      const double *dxk = dx + (size_t)nx * k;
-      double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
-      /* pin = Pi_{k+1} nu; e + Gam^T pin + E dx */
-      if (pass == 1)
-        for (int i = 0; i < nx; i++) vx[i] = dot(nfx, Pin + IDX(i, 0, nfx), nu);
-      for (int f = 0; f < nf; f++) {
-        double s = es[IDX(k, f, nf)];
-        if (pass == 1)
-          for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
-        vf[f] = s + dot(nx, Ek + IDX(f, 0, nx), dxk);
-      }
-      /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
-         Xi = L^-T (I - V D V^T) L^-1 */
-      const double *rk = r + (size_t)na * k, *ScTk = ScTs + nas * k;
-      memcpy(va, rk, sizeof(double) * (size_t)na);
-      for (int j = 0; j < ns; j++) vs[j] = dxk[scol[j]];
-      gemv_t(ns, na, ScTk, na, vs, 1.0, va);
-      gemv_t(nf, na, Gk, na, vf, 1.0, va);
-      for (int a = 0; a < na; a++) va[a] *= rinv[a];
-      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
-      int lower = vlow[k] != 0.0;
-      trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
-      trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
-      for (int f = 0; f < nf; f++) vf3[f] *= D[f];
-      trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
-      for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
-      trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
-      gemv_t(nf, na, Gk, na, vf2, 0.0, dvk);
-      for (int a = 0; a < na; a++) dvk[a] = rinv[a] * dvk[a] - va[a];
-      /* dx+ = A dx + Gam G dv + c */
-      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
-      for (int b0 = 0; b0 < nx; b0 += bs)
-        for (int i = b0; i < b0 + bs; i++) {
-          double s = ck[i];
-          for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
-          dx1[i] = s;
-        }
-      for (int f = 0; f < nf; f++)
-        for (int m = 0; m < gcnt[f]; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
-      if (pass == 0) continue;
-      /* lam_k = P_{k+1} dx+ + p_{k+1} + Pi_{k+1} nu */
-      const double *Pn = Ps + nxx * (k + 1);
-      double *lk = lam + (size_t)nx * k;
-      for (int i = 0; i < nx; i++) lk[i] = ps[IDX(k + 1, i, nx)] + vx[i];
-      gemv_t(nx, nx, Pn, nx, dx1, 1.0, lk); /* P is symmetric: its rows are its columns */
+  /* nu = Psi^-1 (dx_K[fixed] - e) of the step with nu = 0 (accumulated above) */
+  for (int i = 0; i < nfx; i++) {
+    double s = 0.0;
+    for (int j = 0; j < nfx; j++) s += Psii[IDX(i, j, nfx)] * (gK[j] - e[j]);
+    nu[i] = s;
+  }
+  /* the forward pass, with nu */
+  memset(dx, 0, sizeof(double) * nx);
+  for (int k = 0; k < K; k++) {
+    const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
+    const double *ck = c + (size_t)nx * k;
+    const double *Ek = Es + nfn * k, *rinv = rinvs + (size_t)na * k;
+    const double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
+    const double *Pin = Pis + nxf * (k + 1);
+    const double *dxk = dx + (size_t)nx * k;
+    double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
+    /* pin = Pi_{k+1} nu; e + Gam^T pin + E dx */
+    for (int i = 0; i < nx; i++) vx[i] = dot(nfx, Pin + IDX(i, 0, nfx), nu);
+    for (int f = 0; f < nf; f++) {
+      double s = es[IDX(k, f, nf)];
+      for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
+      vf[f] = s + dot(nx, Ek + IDX(f, 0, nx), dxk);
     }
-    if (pass == 0) {
-      /* nu = Psi^-1 (dx_K[fixed] - e) */
-      for (int j = 0; j < nfx; j++) nu0[j] = dx[IDX(K, fidx[j], nx)] - e[j];
-      for (int i = 0; i < nfx; i++) {
-        double s = 0.0;
-        for (int j = 0; j < nfx; j++) s += Psii[IDX(i, j, nfx)] * nu0[j];
-        nu[i] = s;
+    /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
+       Xi = L^-T (I - V D V^T) L^-1 */
+    const double *rk = r + (size_t)na * k, *ScTk = ScTs + nas * k;
+    memcpy(va, rk, sizeof(double) * (size_t)na);
+    for (int j = 0; j < ns; j++) vs[j] = dxk[scol[j]];
+    gemv_t(ns, na, ScTk, na, vs, 1.0, va);
+    gemv_t(nf, na, Gk, na, vf, 1.0, va);
+    for (int a = 0; a < na; a++) va[a] *= rinv[a];
+    for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
+    int lower = vlow[k] != 0.0;
+    trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
+    trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
+    for (int f = 0; f < nf; f++) vf3[f] *= D[f];
+    trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
+    for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
+    trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
+    gemv_t(nf, na, Gk, na, vf2, 0.0, dvk);
+    for (int a = 0; a < na; a++) dvk[a] = rinv[a] * dvk[a] - va[a];
+    /* dx+ = A dx + Gam G dv + c */
+    for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
+    for (int b0 = 0; b0 < nx; b0 += bs)
+      for (int i = b0; i < b0 + bs; i++) {
+        double s = ck[i];
+        for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
+        dx1[i] = s;
       }
-    }
+    for (int f = 0; f < nf; f++)
+      for (int m = 0; m < gcnt[f]; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
+    /* lam_k = P_{k+1} dx+ + p_{k+1} + Pi_{k+1} nu */
+    const double *Pn = Ps + nxx * (k + 1);
+    double *lk = lam + (size_t)nx * k;
+    for (int i = 0; i < nx; i++) lk[i] = ps[IDX(k + 1, i, nx)] + vx[i];
+    gemv_t(nx, nx, Pn, nx, dx1, 1.0, lk); /* P is symmetric: its rows are its columns */
   }
   /* the terminal rows' multiplier as stated: nu + Q_K[f, f] e - (Q_K dx_K)[f] */
   for (int i = 0; i < nfx; i++) {
