@@ -30,8 +30,10 @@ from . import riccati_ocp as ocp
 #: Version of the C source below (part of the library's key).
 VERSION = 1
 
-#: Compiler flags (part of the library's key).
-FLAGS = ("-O2", "-fPIC", "-shared")
+#: Compiler flags (part of the library's key). ``-O3 -march=native`` as the recursion's
+#: (:mod:`.riccati_lq_c`): on eight balls (K = 200) the derivatives take 1.65 ms against
+#: 2.7 ms with ``-O2`` (medians of 20 calls, the results equal to 3e-15).
+FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 
 #: Largest dimension ``D`` of the compiled kernels (2 and 3 are specialized).
 DMAX = 4
