@@ -334,9 +334,11 @@ def solve_ipm(
         sx = np.where(bx.has_lo, zxl / gxl, 0.0) + np.where(bx.has_hi, zxu / gxu, 0.0)
         sv = np.where(bv.has_lo, zvl / gvl, 0.0) + np.where(bv.has_hi, zvu / gvu, 0.0)
         te = time.perf_counter()
-        Q = np.zeros((n, nx, nx))
-        Q[:-1] += Qd
+        Q = np.empty((n, nx, nx))
+        Q[:-1] = Qd
+        Q[-1] = 0.0
         Q[1:] += ev.path_hessian(pr, y, sig_s, True)
+        q_diag = Q[:, eye_idx, eye_idx]  # a copy: each try below sets the diagonal anew
         times["evaluation"] += time.perf_counter() - te
         q = np.zeros((n, nx))
         q[1:] -= np.einsum("kri,kr->ki", J, mu / s - sig_s * rc)
@@ -351,9 +353,9 @@ def solve_ipm(
         n_lq = 0
         while step is None:
             n_lq += 1
-            Qk = Q.copy()  # + diag(Sigma_x + delta) on the free states (same sums as Q + D I)
-            Qk[:, eye_idx, eye_idx] += np.where(free_x, sx + delta, 0.0)
-            pb = LqProblem(Qk, q, S, 2.0 + sv + delta, r, A, G, h, gam, fixed_last,
+            # + diag(Sigma_x + delta) on the free states, in place (same sums as Q + D I)
+            Q[:, eye_idx, eye_idx] = q_diag + np.where(free_x, sx + delta, 0.0)
+            pb = LqProblem(Q, q, S, 2.0 + sv + delta, r, A, G, h, gam, fixed_last,
                            np.zeros(int(fixed_last.sum())))
             try:
                 step = lq(pb)
