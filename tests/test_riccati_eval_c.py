@@ -207,3 +207,27 @@ def test_fallback_when_compiling_fails(tmp_path, monkeypatch: pytest.MonkeyPatch
     ev, note = rc.stage_evaluator(o)
     assert isinstance(ev, rc.NumpyStage)
     assert "compiling the riccati evaluation failed" in note
+
+
+@pytest.mark.parametrize("m, d, goals", [(1, 2, True), (5, 2, True), (5, 3, True), (5, 2, False)])
+def test_row_jacobian_is_the_dense_one(m: int, d: int, goals: bool) -> None:
+    """:class:`~fieldplan.solvers.riccati_ocp.RowJacobian`: the nonzeros of
+    :func:`~fieldplan.solvers.riccati_ocp.path_rows`' Jacobian, and its two products."""
+    rng = np.random.default_rng(7 * m + d)
+    k = 9
+    o = _problem(m, d, True, goals, k, rng)
+    x, _, _ = _iterate(o, k, rng)
+    for last in (True, False):
+        dense = ocp.path_rows(o, x, last).jac
+        rj = ocp.RowJacobian(o, k)
+        vals = rj.values(o, x, last)
+        rebuilt = np.zeros_like(dense)
+        for r in range(rj.cols.shape[0]):
+            for c in range(rj.cols.shape[1]):
+                rebuilt[:, r, rj.cols[r, c]] += vals[:, r, c]
+        _close(rebuilt, dense)
+        w, dx = rng.normal(size=dense.shape[:2]), rng.normal(size=(k, o.nx))
+        _close(rj.t_dot(vals, w), np.einsum("kri,kr->ki", dense, w))
+        _close(rj.dot(vals, dx), np.einsum("kri,ki->kr", dense, dx))
+        if goals and last:
+            assert np.any(vals[-1, len(o.pairs):] != 0)  # the goal rows are there

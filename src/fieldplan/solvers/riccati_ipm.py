@@ -225,14 +225,12 @@ def solve_ipm(
 
     ev = NumpyStage(o) if stage is None else stage
 
-    def rows(xk: np.ndarray) -> ocp.PathRows:
-        return ev.path(xk[1:], True)
-
+    rj = ocp.RowJacobian(o, n_st)  # the rows' Jacobian by its nonzeros (knots 1 .. N-1)
     t0 = time.perf_counter()
-    pr = rows(x)
+    pv = ev.path_values(x[1:], True)
     times["evaluation"] += time.perf_counter() - t0
-    n_rows = pr.value.shape[1]
-    s = np.maximum(pr.value, push * np.maximum(1.0, np.abs(pr.value)))
+    n_rows = pv.shape[1]
+    s = np.maximum(pv, push * np.maximum(1.0, np.abs(pv)))
     mu = opt.mu_init
     lam = np.zeros((n_st, nx)) if warm is None else np.array(warm["lam"], dtype=float)
     # bound multipliers: IPOPT's constant start; from an earlier plan, its multipliers where
@@ -277,9 +275,8 @@ def solve_ipm(
         te = time.perf_counter()
         step_x, A, G, S, Qd = ev.derivatives(x[:-1], v, lam)
         h = step_x - x[1:]
-        pr = rows(x)
-        rc = pr.value - s
-        J = pr.jac  # (N-1, R, nx)
+        rc = ev.path_values(x[1:], True) - s
+        J = rj.values(o, x[1:], True)  # (N-1, R, 2 D) in the columns rj.cols
         times["evaluation"] += time.perf_counter() - te
         theta = theta_of(h, rc)
         if filt is None:
@@ -289,7 +286,7 @@ def solve_ipm(
         gl_x = np.zeros((n, nx))
         gl_x[:-1] += np.einsum("kij,ki->kj", A, lam)
         gl_x[1:] -= lam
-        gl_x[1:] -= np.einsum("kri,kr->ki", J, y)
+        gl_x[1:] -= rj.t_dot(J, y)
         gl_x += -zxl + zxu
         gl_x = np.where(free_x, gl_x, 0.0)
         btl = np.einsum("if,ki->kf", gam, lam)  # Gam^T lam (K, F)
@@ -337,11 +334,11 @@ def solve_ipm(
         Q = np.empty((n, nx, nx))
         Q[:-1] = Qd
         Q[-1] = 0.0
-        Q[1:] += ev.path_hessian(pr, y, sig_s, True)
+        Q[1:] += ev.path_hessian(x[1:], y, sig_s, True)
         q_diag = Q[:, eye_idx, eye_idx]  # a copy: each try below sets the diagonal anew
         times["evaluation"] += time.perf_counter() - te
         q = np.zeros((n, nx))
-        q[1:] -= np.einsum("kri,kr->ki", J, mu / s - sig_s * rc)
+        q[1:] -= rj.t_dot(J, mu / s - sig_s * rc)
         q += np.where(bx.has_lo, -mu / gxl, 0.0) + np.where(bx.has_hi, mu / gxu, 0.0)
         r = 2 * v - np.where(bv.has_lo, mu / gvl, 0.0) + np.where(bv.has_hi, mu / gvu, 0.0)
         tl = time.perf_counter()
@@ -377,7 +374,7 @@ def solve_ipm(
         info["lq_calls"] = info.get("lq_calls", 0) + n_lq
         dx, dv = step.dx, step.dv
         dxr = np.where(free_x, dx, 0.0)
-        ds = np.einsum("kri,ki->kr", J, dxr[1:]) + rc
+        ds = rj.dot(J, dxr[1:]) + rc
         dy = mu / s - sig_s * ds - y
         dzs = mu / s - zs - sig_s * ds
         sxl = np.where(bx.has_lo, zxl / gxl, 0.0)
@@ -405,13 +402,13 @@ def solve_ipm(
             for _ in range(opt.max_soc):
                 # the slack rows enter the condensed gradient as -J^T (mu / s - Sigma_s rc)
                 q2 = pb.q.copy()
-                q2[1:] += np.einsum("kri,kr->ki", J, sig_s * (c_r - rc))
+                q2[1:] += rj.t_dot(J, sig_s * (c_r - rc))
                 try:
                     st2 = lq(replace(pb, q=q2, c=c_h))
                 except InertiaError:
                     return None
                 dx2 = np.where(free_x, st2.dx, 0.0)
-                ds2 = np.einsum("kri,ki->kr", J, dx2[1:]) + c_r
+                ds2 = rj.dot(J, dx2[1:]) + c_r
                 a_soc = min(bx.max_step(x, dx2, tau), bv.max_step(v, st2.dv, tau),
                             _max_pos_step(s, ds2, tau))
                 trial = _Point(x + a_soc * dx2, v + a_soc * st2.dv, s + a_soc * ds2)

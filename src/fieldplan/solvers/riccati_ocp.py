@@ -275,6 +275,59 @@ def path_rows(o: OcpData, x: np.ndarray, last: bool) -> PathRows:
     return PathRows(value, jac)
 
 
+class RowJacobian:
+    """The path rows' Jacobian at ``n`` knots, by its nonzeros.
+
+    A pair's row depends on its two objects' positions, a goal's on one object's: at most
+    ``2 D`` columns a row, the same at every knot. So the ``(n, R, nx)`` Jacobian of
+    :func:`path_rows` is ``vals (n, R, 2 D)`` in the columns ``cols (R, 2 D)`` (a goal's
+    row repeats its ``D`` columns with zero values). On 32 balls (N = 601, some 300
+    rows) the dense Jacobian is about 180 MB, and every product with it a pass over that.
+
+    Parameters
+    ----------
+    o
+        The problem (its pairs and goals: the rows of :func:`path_rows`).
+    n
+        Knots.
+    """
+
+    def __init__(self, o: OcpData, n: int) -> None:
+        d = o.dim
+        idx = 2 * np.arange(d)
+        cols = [np.concatenate([ka * 2 * d + idx, kb * 2 * d + idx]) for ka, kb in o.pairs]
+        cols += [np.concatenate([j * 2 * d + idx] * 2) for j in o.goals]
+        self.cols = np.asarray(cols, dtype=np.intp).reshape(-1, 2 * d)
+        self.n, self.nx = n, o.nx
+        # the flat (knot, column) index of every nonzero, for the transposed product
+        self._flat = (np.arange(n)[:, None, None] * o.nx + self.cols[None]).ravel()
+
+    def values(self, o: OcpData, x: np.ndarray, last: bool) -> np.ndarray:
+        """``vals (n, R, 2 D)`` at the knots ``x (n, nx)`` (``last`` as :func:`path_rows`)."""
+        n, d = x.shape[0], o.dim
+        pos = x.reshape(n, o.n_objects, 2 * d)[..., 0::2]  # scaled
+        n_p = len(o.pairs)
+        vals = np.zeros((n, n_p + len(o.goals), 2 * d))
+        if n_p:
+            diff = pos[:, o.pairs[:, 0]] - pos[:, o.pairs[:, 1]]  # (n, P, D)
+            g = (2 * o.s_p**2 / o.dmin**2)[None, :, None] * diff
+            vals[:, :n_p, :d] = g
+            vals[:, :n_p, d:] = -g
+        if len(o.goals) and last:
+            diff = pos[-1, o.goals] * o.s_p - o.goal_center  # (G, D), m
+            vals[-1, n_p:, :d] = -2 / o.goal_tol[:, None] ** 2 * diff * o.s_p
+        return vals
+
+    def dot(self, vals: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """``J dx``: ``(n, R)`` of ``dx (n, nx)``."""
+        return np.einsum("krc,krc->kr", vals, dx[:, self.cols])
+
+    def t_dot(self, vals: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``J^T w``: ``(n, nx)`` of ``w (n, R)``."""
+        return np.bincount(self._flat, weights=(vals * w[:, :, None]).ravel(),
+                           minlength=self.n * self.nx).reshape(self.n, self.nx)
+
+
 def path_curvature(o: OcpData, y: np.ndarray, last: bool) -> np.ndarray:
     """``sum_i y_i Hess g_i`` at ``n`` knots, ``(n, nx, nx)``, for multipliers
     ``y (n, R)`` (the rows' Hessians are constant)."""
@@ -300,6 +353,7 @@ __all__ = [
     "Field",
     "OcpData",
     "PathRows",
+    "RowJacobian",
     "field",
     "force_maps",
     "path_curvature",
