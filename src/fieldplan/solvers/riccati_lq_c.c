@@ -9,7 +9,9 @@
  * The recursion is the reference's, rewritten in the coordinates of L (L L^T = Y =
  * G R^-1 G^T) so that no inverse is formed twice and every product is one of a few shapes.
  * With Z = I + Mw = V^-T D^-1 V^-1 (V^T = C^-1, D = I from Z's Cholesky factor C when Z is
- * positive definite; V = Z's eigenvectors, D = 1 / its eigenvalues otherwise), so that
+ * positive definite; V^T = C^-1, D = 1 / the pivots from Z's L D L^T when Z is indefinite
+ * and that factorization is stable; V = Z's eigenvectors, D = 1 / its eigenvalues
+ * otherwise), so that
  * Z^-1 = V D V^T, and Ot = L^-1 Om = L^-1 X + L^T E, Oc = V^T Ot:
  *
  *   Y^-1 - Xi = L^-T Z^-1 L^-1,   Y - Y Xi Y = L Z^-1 L^T,   I - Xi Y = L^-T Z^-1 L^T,
@@ -186,6 +188,37 @@ static int chol(int n, double *a, double *col) {
     for (int i = j + 1; i < n; i++) {
       double *ai = a + IDX(i, 0, n);
       double w = col[i];
+      for (int l = j + 1; l <= i; l++) ai[l] -= w * col[l];
+    }
+  }
+  for (int i = 0; i < n; i++)
+    for (int j = i + 1; j < n; j++) a[IDX(i, j, n)] = 0.0;
+  return 0;
+}
+
+/* L D L^T of a symmetric n x n matrix in place, without pivoting: a's strict lower part
+   gets the unit lower factor's (diagonal set to 1, upper part zeroed), d the pivots.
+   Returns 1 (a is then garbage) where a pivot is below 1e-8 of the largest diagonal entry
+   or the factor has an entry above 1e4 in size: the caller falls back to the symmetric
+   eigenvalue decomposition.  col: n doubles. */
+static int ldl(int n, double *a, double *d, double *col) {
+  double scale = 1.0;
+  for (int i = 0; i < n; i++) scale = fabs(a[IDX(i, i, n)]) > scale ? fabs(a[IDX(i, i, n)]) : scale;
+  for (int j = 0; j < n; j++) {
+    double dj = a[IDX(j, j, n)];
+    if (!(fabs(dj) >= 1e-8 * scale)) return 1;
+    d[j] = dj;
+    a[IDX(j, j, n)] = 1.0;
+    double di = 1.0 / dj;
+    for (int i = j + 1; i < n; i++) {
+      col[i] = a[IDX(i, j, n)];
+      double l = col[i] * di;
+      if (!(fabs(l) <= 1e4)) return 1;
+      a[IDX(i, j, n)] = l;
+    }
+    for (int i = j + 1; i < n; i++) {
+      double *ai = a + IDX(i, 0, n);
+      double w = ai[j];
       for (int l = j + 1; l <= i; l++) ai[l] -= w * col[l];
     }
   }
@@ -399,7 +432,7 @@ static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
-                 + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + 64;
+                 + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + nf + 64;
   return per_knot * (size_t)(K + 1) + per_stage * (size_t)K + tmp_n;
 }
 
@@ -482,6 +515,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     double *gK = t; t += nfx + 1; /* dx_K[fixed] of the step with nu = 0 (see below) */
   double *vb = t; t += nx;      /* b_k: dx_{k+1} of that step where dx_k = 0 */
   double *va2 = t; t += na;
+  double *colb = t; t += nf;    /* ldl's column */
   int n_neg = 0, ret = 0, psi_neg = 0;
   /* terminal cost-to-go: the held components' curvature moved into the gradient */
   double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + nxf * K;
@@ -592,7 +626,16 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     } else {
       memcpy(Zc, Mw, sizeof(double) * nff);
       for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
-      jacobi(nf, Zc, ev, Vt);
+      if (ldl(nf, Zc, ev, colb) == 0) {
+        /* Z indefinite: Z = C diag(ev) C^T, so V^T = C^-1 (unit lower), D = 1 / ev */
+        tri_inv(nf, Zc, Vt);
+        vlow[k] = 1.0;
+      } else {
+        memcpy(Zc, Mw, sizeof(double) * nff);
+        for (int f = 0; f < nf; f++) Zc[IDX(f, f, nf)] += 1.0;
+        jacobi(nf, Zc, ev, Vt);
+        vlow[k] = 0.0;
+      }
       double emax = 0.0;
       for (int i = 0; i < nf; i++) emax = fabs(ev[i]) > emax ? fabs(ev[i]) : emax;
       for (int i = 0; i < nf; i++) {
@@ -600,7 +643,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         neg += ev[i] < 0.0;
         D[i] = 1.0 / ev[i];
       }
-      vlow[k] = 0.0;
     }
     n_neg += neg;
     if (n_neg > nfx) { ret = 1; goto done; } /* Psi has only nfx eigenvalues */

@@ -20,7 +20,7 @@ from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 6
+VERSION = 7
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
