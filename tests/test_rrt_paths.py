@@ -1,4 +1,5 @@
-"""Tests of fieldplan.initializers.rrt_paths (OMPL joint-space paths and their sampling)."""
+"""Tests of fieldplan.initializers.rrt_paths (OMPL joint-space paths) and of their sampling
+(fieldplan.initializers.splines)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ import time
 import numpy as np
 import pytest
 
-from fieldplan.initializers import rrt_paths
-from fieldplan.initializers.rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
+from fieldplan.initializers import splines
+from fieldplan.initializers.rrt_paths import JointPath, RRTFailure, plan_joint_path
+from fieldplan.initializers.splines import sample_path
 
 RADIUS = 0.005
 MARGIN = 0.002
@@ -128,7 +130,7 @@ def test_sample_path_end_points_only():
 def test_heavy_smoothing_is_reduced_until_collision_free(caplog):
     path, _ = planned(8)
     lo, hi = bounds(8)
-    with caplog.at_level(logging.DEBUG, logger=rrt_paths.__name__):
+    with caplog.at_level(logging.DEBUG, logger=splines.__name__):
         x = sample_path(path, 60, smoothing=0.05)  # 5 cm RMS: far too much
     assert violations(x, np.full(8, RADIUS), MARGIN, lo, hi) == []
     assert np.array_equal(x[0], path.waypoints[0]) and np.array_equal(x[-1], path.waypoints[-1])
@@ -145,8 +147,8 @@ def test_falls_back_to_piecewise_linear(monkeypatch, caplog):
         # straight from start to goal: the two balls meet head-on in the middle
         return (1 - s)[:, None, None] * waypoints[0] + s[:, None, None] * waypoints[-1]
 
-    monkeypatch.setattr(rrt_paths, "_smoothed", colliding_spline)
-    with caplog.at_level(logging.DEBUG, logger=rrt_paths.__name__):
+    monkeypatch.setattr(splines, "_smoothed", colliding_spline)
+    with caplog.at_level(logging.DEBUG, logger=splines.__name__):
         x = sample_path(path, 25)
     assert any("piecewise-linear" in r.getMessage() for r in caplog.records)
     assert violations(x, np.full(2, RADIUS), MARGIN, lo, hi, atol=1e-12) == []

@@ -56,8 +56,8 @@ from .rrt_paths import (
     _Geometry,
     _LogSilencer,
     _ompl_seed,
-    sample_path,
 )
+from .splines import sample_path
 
 __all__ = ["PrioritizedInitializer", "PriorityPlan", "plan_prioritized", "priority_order"]
 

@@ -19,7 +19,8 @@ import numpy as np
 
 from ..notation import pair_indices
 from ..scenario import Scenario
-from .rrt_paths import JointPath, RRTFailure, plan_joint_path, sample_path
+from .rrt_paths import JointPath, RRTFailure, plan_joint_path
+from .splines import sample_path
 
 logger = logging.getLogger(__name__)
 
