@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 
 from fieldplan.solvers.riccati_lq import LqProblem, LqStep, solve_lq  # noqa: E402
 from fieldplan.solvers.riccati_lq_c import FLAGS, CompiledLq, riccati_library  # noqa: E402
+from fieldplan.solvers.riccati_ocp import full_curvature  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SOURCE = "src/fieldplan/solvers/riccati_lq_c.c"
@@ -56,8 +57,7 @@ def random_problem(seed: int, n_st: int = 200, n_obj: int = 8, nf: int = 16,
     mask = np.kron(np.eye(n_obj), np.ones((BLOCK, BLOCK))).astype(bool)
     A = np.eye(nx) + 0.05 * rng.normal(size=(n_st, nx, nx))
     A[:, ~mask] = 0.0
-    S = rng.normal(size=(n_st, na, nx)) * 0.1
-    S[:, :, 1::2] = 0.0
+    S = rng.normal(size=(n_st, nx // 2, na)) * 0.1  # the position columns, transposed
     gam = np.zeros((nx, nf))
     for f in range(nf):
         rows = (np.array([2 * f, 2 * f + 1]) % nx if spread
@@ -89,9 +89,18 @@ def before_library(rev: str, folder: Path) -> Path | None:
         return None
     src, out = folder / "before.c", folder / "before.so"
     src.write_text(show.stdout)
+    (folder / "legacy").write_text("1" if "S_k (ns x na)" not in show.stdout else "")
     cc = subprocess.run(["cc", *FLAGS, str(src), "-o", str(out), "-lm"],
                         capture_output=True, text=True)
     return out if cc.returncode == 0 else None
+
+
+class LegacyLq(CompiledLq):
+    """A library of a revision before ``S`` came as its position columns, transposed: it
+    reads ``S`` in every state column, ``(K, A, nx)``."""
+
+    def _s_array(self, pb: LqProblem) -> np.ndarray:
+        return full_curvature(pb.S)
 
 
 def worst(ref: LqStep, got: LqStep) -> float:
@@ -127,7 +136,8 @@ def report(pb: LqProblem, before: str, calls: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         lib = before_library(before, Path(tmp)) if before else None
         if lib is not None:
-            old = CompiledLq(lib, BLOCK, s_cols)
+            legacy = (Path(tmp) / "legacy").read_text() == "1"
+            old = (LegacyLq if legacy else CompiledLq)(lib, BLOCK, s_cols)
             ms = median_ms(old, pb, calls)
             rows.append((f"C at {before}", ms, worst(ref, old(pb))))
         elif before:

@@ -79,7 +79,9 @@ def test_matches_reference(lib_path: object, m: int, d: int, rk4: bool, goals: b
     _close(ev.step(x, v), ocp.step(o, x, v))
     f = ocp.field(o, x, v)
     s, q = ocp.step_curvature(o, v, lam, f)
-    want = (ocp.step(o, x, v, f), ocp.step_jacobian(o, v, f), ocp.force_maps(o, f), s, q)
+    want = (ocp.step(o, x, v, f), ocp.step_jacobian(o, v, f), ocp.force_maps(o, f),
+            ocp.compact_curvature(s), q)
+    np.testing.assert_array_equal(ocp.full_curvature(ocp.compact_curvature(s)), s)
     for got, w in zip(ev.derivatives(x, v, lam), want, strict=True):
         _close(got, w)
     for last in (True, False):
@@ -143,7 +145,8 @@ def test_derivatives_against_finite_differences(lib_path: object, d: int) -> Non
         np.testing.assert_allclose(np.einsum("if,kf->ki", gam, g_mat[:, :, j]), fd,
                                    rtol=1e-6, atol=1e-9)
         fs = (grad_x(x, v + e) - grad_x(x, v - e)) / (2 * eps)
-        np.testing.assert_allclose(s_mat[:, j, :], fs, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(ocp.full_curvature(s_mat)[:, j, :], fs, rtol=1e-5,
+                                   atol=1e-6)  # the velocity columns are zero
     pr = ev.path(x, last=True)
     y = rng.normal(size=pr.value.shape)
     for i in range(o.nx):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fieldplan.solvers.riccati_lq import InertiaError, LqProblem, solve_lq
+from fieldplan.solvers.riccati_ocp import full_curvature
 
 
 def _random_problem(rng: np.random.Generator, n_st: int, nx: int, nf: int, na: int,
@@ -19,7 +20,7 @@ def _random_problem(rng: np.random.Generator, n_st: int, nx: int, nf: int, na: i
     fixed[rng.choice(nx, n_fixed, replace=False)] = True
     return LqProblem(
         Q=Q, q=rng.normal(size=(n_st + 1, nx)),
-        S=rng.normal(size=(n_st, na, nx)) * 0.1, R=rng.uniform(1.0, 3.0, (n_st, na)),
+        S=rng.normal(size=(n_st, nx // 2, na)) * 0.1, R=rng.uniform(1.0, 3.0, (n_st, na)),
         r=rng.normal(size=(n_st, na)),
         A=np.eye(nx) + 0.1 * rng.normal(size=(n_st, nx, nx)),
         G=rng.normal(size=(n_st, nf, na)), c=rng.normal(size=(n_st, nx)) * 0.1,
@@ -37,13 +38,14 @@ def _dense(pb: LqProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     ix = lambda k: slice((k - 1) * blk + na, k * blk)  # noqa: E731  (dx_k, k >= 1)
     H = np.zeros((nvar, nvar))
     g = np.zeros(nvar)
+    s_full = full_curvature(pb.S)  # S in the position (even) state columns
     for k in range(n_st):
         H[iv(k), iv(k)] += np.diag(pb.R[k])
         g[iv(k)] += pb.r[k]
         if k >= 1:
             H[ix(k), ix(k)] += pb.Q[k]
-            H[iv(k), ix(k)] += pb.S[k]
-            H[ix(k), iv(k)] += pb.S[k].T
+            H[iv(k), ix(k)] += s_full[k]
+            H[ix(k), iv(k)] += s_full[k].T
             g[ix(k)] += pb.q[k]
     H[ix(n_st), ix(n_st)] += pb.Q[n_st]
     g[ix(n_st)] += pb.q[n_st]
@@ -97,13 +99,12 @@ def test_indefinite_stage_is_reported() -> None:
 
 def _block_problem(rng: np.random.Generator, n_fixed: int, convex: bool = True) -> LqProblem:
     """A problem with the structure the compiled recursion assumes: block-diagonal ``A``
-    (blocks of 4), ``S`` nonzero in the even columns, ``Gam`` two nonzeros a column."""
+    (blocks of 4), ``S`` in the even (position) columns, ``Gam`` two nonzeros a column."""
     pb = _random_problem(rng, n_st=9, nx=8, nf=4, na=11, n_fixed=n_fixed, convex=convex)
     A = pb.A.copy()
     mask = np.kron(np.eye(2), np.ones((4, 4))).astype(bool)
     A[:, ~mask] = 0.0
-    S = pb.S.copy()
-    S[:, :, 1::2] = 0.0
+    S = pb.S
     gam = np.zeros((8, 4))
     for f in range(4):
         gam[2 * f, f], gam[2 * f + 1, f] = rng.uniform(0.5, 1.5, 2)
@@ -208,10 +209,9 @@ def test_compiled_recursion_workspace_is_reused_across_sizes(tmp_path, monkeypat
     small = _block_problem(rng, 3)
     pb = _random_problem(rng, n_st=30, nx=8, nf=4, na=11, n_fixed=8, convex=True)
     mask = np.kron(np.eye(2), np.ones((4, 4))).astype(bool)
-    A, S = pb.A.copy(), pb.S.copy()
+    A = pb.A.copy()
     A[:, ~mask] = 0.0
-    S[:, :, 1::2] = 0.0
-    large = LqProblem(pb.Q, pb.q, S, pb.R, pb.r, A, pb.G, pb.c, small.gam, pb.fixed, pb.e)
+    large = LqProblem(pb.Q, pb.q, pb.S, pb.R, pb.r, A, pb.G, pb.c, small.gam, pb.fixed, pb.e)
     first = lq(large)
     for prob in (small, large):
         ref, got = solve_lq(prob), lq(prob)
@@ -233,12 +233,13 @@ def _kkt_inertia_is_right(pb: LqProblem) -> bool:
     iv = lambda k: slice(k * blk, k * blk + na)  # noqa: E731
     ix = lambda k: slice((k - 1) * blk + na, k * blk)  # noqa: E731
     H = np.zeros((nvar, nvar))
+    s_full = full_curvature(pb.S)
     for k in range(n_st):
         H[iv(k), iv(k)] += np.diag(pb.R[k])
         if k >= 1:
             H[ix(k), ix(k)] += pb.Q[k]
-            H[iv(k), ix(k)] += pb.S[k]
-            H[ix(k), iv(k)] += pb.S[k].T
+            H[iv(k), ix(k)] += s_full[k]
+            H[ix(k), iv(k)] += s_full[k].T
     H[ix(n_st), ix(n_st)] += pb.Q[n_st]
     fixed = np.flatnonzero(pb.fixed)
     ncon = n_st * nx + len(fixed)

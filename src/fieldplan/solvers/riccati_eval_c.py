@@ -28,7 +28,7 @@ from . import compiled as _compiled
 from . import riccati_ocp as ocp
 
 #: Version of the C source below (part of the library's key).
-VERSION = 1
+VERSION = 2
 
 #: Compiler flags (part of the library's key). ``-O3 -march=native`` as the recursion's
 #: (:mod:`.riccati_lq_c`): on eight balls (K = 200) the derivatives take 1.65 ms against
@@ -76,7 +76,9 @@ static void unpack(const int64_t *iz, const double *dz, model *m) {
 }
 
 /* One object j of one stage: the step (always) and, with full, A, G, S, Q (the stage's
-   A, S, Q zeroed by the caller). D is a constant where the caller specializes it. */
+   A, Q zeroed by the caller; S, like G, has a row per position component (j, i) and a
+   column per command: every entry is written). D is a constant where the caller
+   specializes it. */
 INLINE void stage_obj(const int64_t D, const int full, const model *m, int64_t j,
                       const double *xk, const double *vk, const double *lk, double *phik,
                       double *Ak, double *Gk, double *Sk, double *Qk) {
@@ -104,7 +106,7 @@ INLINE void stage_obj(const int64_t D, const int full, const model *m, int64_t j
     const double u = va * s * 8.0 * t / r;
     for (int64_t i = 0; i < D; i++) {
       Gk[(j * D + i) * A + a] = w * d[i];
-      Sk[a * nx + base + 2 * i] = sp * (s * t * d[i] - w * mu[i]);
+      Sk[(j * D + i) * A + a] = sp * (s * t * d[i] - w * mu[i]);
       e[i] += vt * d[i];
       for (int64_t l = 0; l < D; l++) {
         const double dd = d[i] * d[l];
@@ -143,7 +145,6 @@ static void stage(const model *m, int full, const double *xk, const double *vk,
   const int64_t nx = m->nx;
   if (full) {
     memset(Ak, 0, sizeof(double) * nx * nx);
-    memset(Sk, 0, sizeof(double) * m->A * nx);
     memset(Qk, 0, sizeof(double) * nx * nx);
   }
   for (int64_t j = 0; j < m->M; j++) {
@@ -178,7 +179,7 @@ int rc_derivatives(const int64_t *iz, const double *dz, int64_t K, const double 
   const int64_t nx = m.nx, A = m.A;
   for (int64_t k = 0; k < K; k++)
     stage(&m, 1, x + k * nx, v + k * A, lam + k * nx, phi + k * nx, Aj + k * nx * nx,
-          Gm + k * m.M * m.D * A, S + k * A * nx, Q + k * nx * nx);
+          Gm + k * m.M * m.D * A, S + k * m.M * m.D * A, Q + k * nx * nx);
   return 0;
 }
 
@@ -338,12 +339,13 @@ class NumpyStage:
 
     def derivatives(self, x: np.ndarray, v: np.ndarray, lam: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(Phi (K, nx), A (K, nx, nx), G (K, M D, A), S (K, A, nx), Q (K, nx, nx))``:
-        the step, its Jacobian, the force maps and the curvature of ``lam^T Phi``."""
+        """``(Phi (K, nx), A (K, nx, nx), G (K, M D, A), S (K, M D, A), Q (K, nx, nx))``:
+        the step, its Jacobian, the force maps and the curvature of ``lam^T Phi`` (``S``
+        in the positions: :func:`~fieldplan.solvers.riccati_ocp.compact_curvature`)."""
         f = ocp.field(self.o, x, v)
         s, q = ocp.step_curvature(self.o, v, lam, f)
         return (ocp.step(self.o, x, v, f), ocp.step_jacobian(self.o, v, f),
-                ocp.force_maps(self.o, f), s, q)
+                ocp.force_maps(self.o, f), ocp.compact_curvature(s), q)
 
     def path(self, x: np.ndarray, last: bool) -> ocp.PathRows:
         """:func:`fieldplan.solvers.riccati_ocp.path_rows`."""
@@ -489,7 +491,8 @@ class CompiledStage:
         -------
         phi, A, G, S, Q
             ``Phi (K, nx)``, ``d Phi / d x (K, nx, nx)``, the force maps ``(K, M D, A)``,
-            the curvature of ``lam^T Phi``: ``S (K, A, nx)`` and ``Q (K, nx, nx)``
+            the curvature of ``lam^T Phi``: ``S (K, M D, A)`` (in the positions, as
+            :func:`~fieldplan.solvers.riccati_ocp.compact_curvature`) and ``Q (K, nx, nx)``
             (as :func:`~fieldplan.solvers.riccati_ocp.step`,
             :func:`~fieldplan.solvers.riccati_ocp.step_jacobian`,
             :func:`~fieldplan.solvers.riccati_ocp.force_maps`,
@@ -503,7 +506,7 @@ class CompiledStage:
         phi = self._out("phi", (k, nx))
         jac = self._out("A", (k, nx, nx))
         g = self._out("G", (k, self.o.n_forces, a))
-        s = self._out("S", (k, a, nx))
+        s = self._out("S", (k, self.o.n_forces, a))
         q = self._out("Q", (k, nx, nx))
         self._deriv(self._pi, self._pd, k, x.ctypes.data, v.ctypes.data, lam.ctypes.data,
                     phi.ctypes.data, jac.ctypes.data, g.ctypes.data, s.ctypes.data,

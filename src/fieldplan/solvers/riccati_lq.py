@@ -55,7 +55,9 @@ class LqProblem:
     Q, q
         ``(K+1, nx, nx)``, ``(K+1, nx)``: knots ``0 .. K`` (knot 0's are not used).
     S, R, r
-        ``(K, A, nx)``, ``(K, A)`` (the diagonal), ``(K, A)``.
+        ``(K, F, A)``: the command-state curvature in the positions, the states ``2 f``
+        (:func:`~fieldplan.solvers.riccati_ocp.compact_curvature`: the commands meet the
+        states in the positions only); ``(K, A)`` (the diagonal), ``(K, A)``.
     A, G, c
         ``(K, nx, nx)``, ``(K, F, A)``, ``(K, nx)``.
     gam
@@ -101,6 +103,8 @@ def solve_lq(pb: LqProblem) -> LqStep:
     n_st, nx = pb.c.shape
     nf = pb.gam.shape[1]
     fixed = np.flatnonzero(pb.fixed)
+    s_all = np.zeros((n_st, pb.R.shape[1], nx))  # S in every state column
+    s_all[:, :, 0::2] = pb.S.transpose(0, 2, 1)
     gam = pb.gam
     eye = np.eye(nf)
     # the held terminal components' curvature does not matter (their step is e): it is
@@ -118,7 +122,7 @@ def solve_lq(pb: LqProblem) -> LqStep:
     Ps[n_st], ps[n_st], Pis[n_st] = P, p0, Pi
     Es, es, Xis, rinvs = [empty] * n_st, [empty] * n_st, [empty] * n_st, [empty] * n_st
     for k in range(n_st - 1, -1, -1):
-        A, G, S = pb.A[k], pb.G[k], pb.S[k]
+        A, G, S = pb.A[k], pb.G[k], s_all[k]
         rinv = 1.0 / pb.R[k]
         W = gam.T @ P @ gam
         E = gam.T @ P @ A
@@ -168,7 +172,7 @@ def solve_lq(pb: LqProblem) -> LqStep:
         for k in range(n_st):
             G, rinv = pb.G[k], rinvs[k]
             e = es[k] + (gam.T @ (Pis[k + 1] @ nu) if len(fixed) else 0.0)
-            hv = pb.r[k] + pb.S[k] @ dx[k] + G.T @ (Es[k] @ dx[k] + e)
+            hv = pb.r[k] + s_all[k] @ dx[k] + G.T @ (Es[k] @ dx[k] + e)
             rh = rinv * hv
             dv[k] = -rh + rinv * (G.T @ (Xis[k] @ (G @ rh)))
             dx[k + 1] = pb.A[k] @ dx[k] + gam @ (G @ dv[k]) + pb.c[k]

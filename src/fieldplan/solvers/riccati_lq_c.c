@@ -3,8 +3,9 @@
  * Row-major arrays; sizes are arguments, so one library serves every problem shape.
  * K stages, nx states, nf force components, na commands, nfx held terminal components.
  * The step's Jacobian A_k is block diagonal (blocks of bs states); the command-state
- * curvature S_k (na x nx) is nonzero only in the ns columns scol; Gam (nx x nf) has at
- * most two nonzeros a column.  Notation and formulas: riccati_lq.py.
+ * curvature is nonzero only in the ns state columns scol and comes as those columns,
+ * transposed: S_k (ns x na); Gam (nx x nf) has at most two nonzeros a column.
+ * Notation and formulas: riccati_lq.py.
  *
  * The recursion is the reference's, rewritten in the coordinates of L (L L^T = Y =
  * G R^-1 G^T) so that no inverse is formed twice and every product is one of a few shapes.
@@ -429,7 +430,7 @@ static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
   size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
   size_t nas = (size_t)na * ns;
-  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1 + nas;
+  size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1;
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
                  + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + nf + 64;
@@ -476,8 +477,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *Es = Pis + nxf * (K + 1), *es = Es + nfn * K, *rinvs = es + (size_t)nf * K;
   double *Lis = rinvs + (size_t)na * K, *Vts = Lis + nff * K, *Ds = Vts + nff * K;
   double *vlow = Ds + (size_t)nf * K; /* 1: V^T lower triangular (Z positive definite) */
-  double *ScTs = vlow + K; /* S's position columns, transposed (ns x na) */
-  double *t = ScTs + nas * K;
+  double *t = vlow + K;
   double *PGt = t; t += nfn; /* (P Gam)^T (nf x nx) */
   double *Ot = t; t += nfn;  /* L^-1 Om (nf x nx) */
   double *Oc = t; t += nfn;  /* V^T Ot */
@@ -533,7 +533,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   memset(Psi, 0, sizeof(double) * (size_t)nfx * nfx);
   memset(gK, 0, sizeof(double) * (size_t)(nfx + 1));
   for (int k = K - 1; k >= 0; k--) {
-    const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k, *Sk = S + (size_t)na * nx * k;
+    const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
     const double *ck = c + (size_t)nx * k, *rk = r + (size_t)na * k;
     double *Pn = Ps + nxx * (k + 1), *pn = ps + (size_t)nx * (k + 1);
     double *Pin = Pis + nxf * (k + 1);
@@ -570,25 +570,11 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
     for (int f = 0; f < nf; f++)
       for (int a = 0; a < na; a++) GRt[IDX(f, a, na)] = Gk[IDX(f, a, na)] * rinv[a];
-    double *ScTk = ScTs + nas * k;
-    int a4 = na & ~3;
-    for (int a = 0; a < a4; a += 4) { /* four commands at once: four contiguous stores */
-      const double *s0 = Sk + IDX(a, 0, nx), *s1 = s0 + nx, *s2 = s1 + nx, *s3 = s2 + nx;
-      v4d ri = LOAD(rinv + a);
-      for (int j = 0; j < ns; j++) {
-        int cj = scol[j];
-        v4d v = {s0[cj], s1[cj], s2[cj], s3[cj]};
-        STORE(ScTk + IDX(j, a, na), v);
-        STORE(SR + IDX(j, a, na), v * ri);
-      }
-    }
-    for (int a = a4; a < na; a++) {
-      const double *sa = Sk + IDX(a, 0, nx);
-      for (int j = 0; j < ns; j++) {
-        double s = sa[scol[j]];
-        ScTk[IDX(j, a, na)] = s;
-        SR[IDX(j, a, na)] = s * rinv[a];
-      }
+    const double *ScTk = S + nas * k; /* S's position columns, transposed (ns x na) */
+    for (int j = 0; j < ns; j++) {
+      const double *sj = ScTk + IDX(j, 0, na);
+      double *o = SR + IDX(j, 0, na);
+      for (int a = 0; a < na; a++) o[a] = sj[a] * rinv[a];
     }
     gemm_nt(nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
     mirror(nf, Y, nf);
@@ -773,7 +759,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     }
     /* hv = r + S dx + G^T vf; rh = R^-1 hv; dv = -rh + R^-1 G^T Xi G rh with
        Xi = L^-T (I - V D V^T) L^-1 */
-    const double *rk = r + (size_t)na * k, *ScTk = ScTs + nas * k;
+    const double *rk = r + (size_t)na * k, *ScTk = S + nas * k;
     memcpy(va, rk, sizeof(double) * (size_t)na);
     for (int j = 0; j < ns; j++) vs[j] = dxk[scol[j]];
     gemv_t(ns, na, ScTk, na, vs, 1.0, va);

@@ -20,7 +20,7 @@ from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 7
+VERSION = 8
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
@@ -51,7 +51,8 @@ class CompiledLq:
     :class:`~fieldplan.solvers.riccati_lq.InertiaError` as the reference does).
 
     ``block``: the size of the step Jacobian's diagonal blocks (``2 D``); ``s_cols``: the
-    state columns in which the command-state curvature may be nonzero (the positions).
+    state columns in which the command-state curvature may be nonzero (the positions: the
+    rows of the problem's ``S``).
 
     The recursion's workspace (tens of megabytes for sixteen balls) is kept between calls
     of the same sizes, so an instance is not to be called from two threads at once."""
@@ -72,11 +73,20 @@ class CompiledLq:
         self.block = int(block)
         self.s_cols = np.ascontiguousarray(s_cols, dtype=np.int32)
 
+    def _s_array(self, pb: LqProblem) -> np.ndarray:
+        """The ``S`` the library reads: the problem's (its position columns, transposed)."""
+        n_st, na = pb.R.shape
+        if pb.S.shape != (n_st, len(self.s_cols), na):
+            raise ValueError(f"S of shape {(n_st, len(self.s_cols), na)} (its position "
+                             f"columns, transposed) expected, not {pb.S.shape}")
+        return pb.S
+
     def __call__(self, pb: LqProblem) -> LqStep:
         n_st, nx = pb.c.shape
         nf, na = pb.G.shape[1], pb.G.shape[2]
         fidx = np.ascontiguousarray(np.flatnonzero(pb.fixed), dtype=np.int32)
-        ins = [_c(a) for a in (pb.Q, pb.q, pb.S, pb.R, pb.r, pb.A, pb.G, pb.c, pb.gam)]
+        ins = [_c(a) for a in (pb.Q, pb.q, self._s_array(pb), pb.R, pb.r, pb.A, pb.G, pb.c,
+                               pb.gam)]
         e = _c(pb.e)
         dx, dv = np.zeros((n_st + 1, nx)), np.zeros((n_st, na))
         lam, nu = np.zeros((n_st, nx)), np.zeros(len(fidx))

@@ -200,6 +200,22 @@ def step_jacobian(o: OcpData, v: np.ndarray, f: Field) -> np.ndarray:
     return out
 
 
+def compact_curvature(s: np.ndarray) -> np.ndarray:
+    """``S (K, A, nx)`` of :func:`step_curvature` as the riccati method keeps it:
+    ``(K, nx / 2, A)``, a row per position component (the states ``0, 2, 4, ...``: each
+    axis's position before its velocity), as the force maps ``G``. The velocity columns
+    are zero: the commands meet the states in the positions only."""
+    return np.ascontiguousarray(s[:, :, 0::2].transpose(0, 2, 1))
+
+
+def full_curvature(s: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`compact_curvature`: ``(K, A, nx)`` of ``(K, nx / 2, A)``."""
+    k, f, a = s.shape
+    out = np.zeros((k, a, 2 * f))
+    out[:, :, 0::2] = s.transpose(0, 2, 1)
+    return out
+
+
 def step_curvature(o: OcpData, v: np.ndarray, lam: np.ndarray,
                    f: Field) -> tuple[np.ndarray, np.ndarray]:
     """The Hessian of ``lam_{k+1}^T Phi(x_k, v_k)`` of every stage: ``S (K, A, nx)``
@@ -354,8 +370,10 @@ __all__ = [
     "OcpData",
     "PathRows",
     "RowJacobian",
+    "compact_curvature",
     "field",
     "force_maps",
+    "full_curvature",
     "path_curvature",
     "path_rows",
     "positions",
