@@ -304,3 +304,38 @@ def test_duals_of_another_problem_are_not_used() -> None:
     same = build_fast(sc, build_model(sc)).options["_fast"]
     lam_x, lam_g, pairs = read_duals(same, plan.duals)
     np.testing.assert_array_equal(lam_x, plan.duals["x"])
+
+
+def test_bend_keeps_centers_apart_where_half_a_pitch_would_join_them() -> None:
+    """Two balls on lanes one pitch apart, passing in opposite directions: each bent half a
+    pitch to its right, they meet on one point at mid-path (eq. 24 has no gradient there).
+    :func:`~fieldplan.solvers.fast_ipopt.bend_amount` takes another bend that keeps them
+    :data:`~fieldplan.solvers.fast_ipopt.BEND_CLEARANCE` apart, and keeps the configured
+    bend where it does not join them."""
+    from fieldplan.notation import pair_indices
+    from fieldplan.solvers.fast_ipopt import BEND_CLEARANCE, bend_amount, bend_paths
+
+    pitch = 0.025
+
+    def lines(starts: list[list[float]], goals: list[list[float]]) -> np.ndarray:
+        s = np.linspace(0.0, 1.0, 101)[:, None, None]
+        return (1 - s) * np.array(starts)[None] + s * np.array(goals)[None]
+
+    def closest(sc: Scenario, p: np.ndarray) -> float:
+        r = sc.radii()
+        need = min(r[k] + r[q] + sc.plan.safety_margin for k, q in pair_indices(2))
+        return float(np.min(np.linalg.norm(p[1:, 0] - p[1:, 1], axis=-1)) / need)
+
+    starts, goals = [[0.025, 0.0], [0.05, 0.075]], [[0.025, 0.075], [0.05, 0.0]]
+    sc = scenario(starts, goals)
+    p = lines(starts, goals)
+    assert closest(sc, bend_paths(sc, p, 0.5 * pitch)) < 1e-9
+    amount = bend_amount(sc, p, 0.5 * pitch)
+    assert amount > 0.0 and amount != 0.5 * pitch
+    assert closest(sc, bend_paths(sc, p, amount)) >= BEND_CLEARANCE
+    # the second start's bend (to the left) takes them apart: kept
+    assert bend_amount(sc, p, -0.5 * pitch) == -0.5 * pitch
+    # a head-on swap on one lane: the half-pitch bend splits it, and is kept
+    starts, goals = [[0.025, 0.0], [0.025, 0.075]], [[0.025, 0.075], [0.025, 0.0]]
+    sc = scenario(starts, goals)
+    assert bend_amount(sc, lines(starts, goals), 0.5 * pitch) == 0.5 * pitch

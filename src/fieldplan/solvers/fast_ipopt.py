@@ -91,6 +91,43 @@ def bend_paths(scenario: Scenario, positions: np.ndarray, amount: float) -> np.n
     return np.clip(out, lo[None], hi[None])
 
 
+#: A bend leaves no two objects closer than this fraction of ``r_k + r_l + r_eps``
+#: (center distance) at any knot after the first, where it can: eq. (24) has a zero gradient
+#: where two centers coincide, and a start with such a pair can take no step. On
+#: ``border_swap(32, grid=(16, 16), horizon=6.0)`` (linear start, riccati method, no
+#: fallback) the half-pitch bend puts the balls of four lanes one pitch apart (two bending
+#: towards each other from either axis) on one point at mid-path: ``Restoration_Failed``
+#: after 2 iterations. A 0.3-pitch bend (0.18 of the distance) solves on: cost 2.938 after
+#: 100 iterations, 2.7375 after 200 (not yet converged); a 0.7-pitch one (0.43) was
+#: slower, still 15.03 after 120. Sixteen balls (``border_swap(16, grid=(12, 12))``, 0.41)
+#: and the main job (``examples/rearrange8.toml``, RRT start: 0.41) keep the half pitch.
+BEND_CLEARANCE = 0.15
+#: The bends tried, as multiples of the configured one, until one keeps
+#: :data:`BEND_CLEARANCE` (else the one that comes nearest).
+BEND_FACTORS = (1.0, 0.6, 1.4, 0.8, 1.2)
+
+
+def bend_amount(scenario: Scenario, positions: np.ndarray, amount: float) -> float:
+    """The sideways bend (m) for :func:`bend_paths`: ``amount`` unless it brings two centers
+    within :data:`BEND_CLEARANCE` of their required distance, else the first multiple of it
+    in :data:`BEND_FACTORS` that keeps them apart (or the one that keeps them farthest)."""
+    if scenario.dim != 2 or amount == 0.0 or scenario.n_objects < 2:
+        return amount
+    pairs = np.array(pair_indices(scenario.n_objects))
+    r = scenario.radii()
+    need = r[pairs[:, 0]] + r[pairs[:, 1]] + scenario.plan.safety_margin
+    best, best_ratio = amount, -math.inf
+    for factor in BEND_FACTORS:
+        bent = bend_paths(scenario, positions, factor * amount)[1:]
+        dist = np.linalg.norm(bent[:, pairs[:, 0]] - bent[:, pairs[:, 1]], axis=-1)
+        ratio = float(np.min(dist.min(axis=0) / need)) if len(dist) else math.inf
+        if ratio >= BEND_CLEARANCE:
+            return factor * amount
+        if ratio > best_ratio:
+            best, best_ratio = factor * amount, ratio
+    return best
+
+
 def smooth_paths(scenario: Scenario, positions: np.ndarray) -> np.ndarray:
     """Collision-free smooth paths near ``positions (N, M, D)`` (warm start, step 1).
 
@@ -271,7 +308,8 @@ def initial_point(tr: Transcription, guess: InitialGuess, allocate: bool | None 
     positions = guess.states[..., 0::2]
     from_plan = guess.init.startswith("warm")  # a plan's own states and commands: keep them
     if scenario.n_objects > 1 and not from_plan:
-        positions = bend_paths(scenario, positions, settings.bend * scenario.platform.pitch)
+        amount = bend_amount(scenario, positions, settings.bend * scenario.platform.pitch)
+        positions = bend_paths(scenario, positions, amount)
         if settings.smooth:
             positions = smooth_paths(scenario, positions)
     commands = guess.commands

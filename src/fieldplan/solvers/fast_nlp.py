@@ -63,7 +63,9 @@ class FastSettings:
         Largest number of solves with pair screening before all pairs are added.
     bend
         Sideways bend of the initial paths at mid-path, in pitches (breaks the symmetry of
-        head-on swaps, where eq. 24 has a zero gradient); 0 keeps the guess.
+        head-on swaps, where eq. 24 has a zero gradient); 0 keeps the guess. Another
+        multiple of it where this one would bring two centers together
+        (:func:`fieldplan.solvers.fast_ipopt.bend_amount`).
     smooth
         Also smooth the bent paths by a positions-only NLP (measured: often a worse local
         optimum, off by default).
