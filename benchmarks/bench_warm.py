@@ -13,15 +13,22 @@ The table gives, per method, the medians over the moves of the whole command's w
 (median over the repeats of each move), of the solve time and of the iterations, and the
 summed cost; the JSON file every run.
 
+``--vs-src DIR`` runs every command a second time, in turn, with ``PYTHONPATH=DIR`` (the
+package of another checkout, e.g. a ``git worktree`` of an earlier commit, its own base
+plan included): the table gets a row for each, and the median of the paired wall-time
+ratios.
+
 Usage::
 
     python benchmarks/bench_warm.py [--methods riccati,fatrop] [--repeat 3] [--out DIR]
+                                    [--vs-src OTHER/src]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -77,29 +84,39 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--shift", type=float, default=0.005, help="m (default 0.005)")
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--vs-src", type=Path, default=None,
+                    help="also run every command with PYTHONPATH set to this folder, in turn")
     args = ap.parse_args(argv)
-    methods = args.methods.split(",")
+    # (label, environment) of each code under test: this checkout's, and --vs-src's
+    codes: list[tuple[str, dict[str, str] | None]] = [("", None)]
+    if args.vs_src is not None:
+        codes.append((f" ({args.vs_src})", {**os.environ,
+                                            "PYTHONPATH": str(args.vs_src.resolve())}))
+    methods = [m + label for m in args.methods.split(",") for label, _ in codes]
+    env_of = {m + label: (m, env) for m in args.methods.split(",") for label, env in codes}
     src = SCENARIO.read_text()
     moves = _moves(SCENARIO, args.shift, args.seed)
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-warm-") as tmp:
         d = Path(tmp)
-        for m in methods:  # the base plans (not timed)
-            subprocess.run(_fieldplan("plan", str(SCENARIO), "--method", m, "-q",
-                                      "-o", str(d / f"base-{m}.json")), check=True,
-                           stdout=subprocess.DEVNULL)
+        for i, m in enumerate(methods):  # the base plans (not timed)
+            method, env = env_of[m]
+            subprocess.run(_fieldplan("plan", str(SCENARIO), "--method", method, "-q",
+                                      "-o", str(d / f"base-{i}.json")), check=True,
+                           stdout=subprocess.DEVNULL, env=env)
         for j, start in moves:
             (d / f"moved{j}.toml").write_text(_moved_toml(src, j, start))
         for rep in range(args.repeat):
             for j, _ in moves:
-                for m in methods:
-                    out = d / f"w-{m}-{j}.json"
+                for i, m in enumerate(methods):
+                    method, env = env_of[m]
+                    out = d / f"w-{i}-{j}.json"
                     t0 = time.perf_counter()
                     rc = subprocess.run(_fieldplan("plan", str(d / f"moved{j}.toml"), "--warm",
-                                                   str(d / f"base-{m}.json"), "--method", m,
-                                                   "-q", "-o", str(out)),
+                                                   str(d / f"base-{i}.json"), "--method",
+                                                   method, "-q", "-o", str(out)),
                                         stdout=subprocess.DEVNULL,
-                                        stderr=subprocess.DEVNULL).returncode
+                                        stderr=subprocess.DEVNULL, env=env).returncode
                     wall = time.perf_counter() - t0
                     doc = json.loads(out.read_text()) if out.exists() else {}
                     sv = doc.get("solver", {})
@@ -128,6 +145,15 @@ def main(argv: list[str] | None = None) -> None:
         md.append(f"| {r['method']} | {r['verified']} | {r['wall_s']:.2f} | {r['solve_s']:.2f} "
                   f"| {r['iterations']:g} ({', '.join(map(str, r['iterations_each']))}) "
                   f"| {r['cost_sum']:.3f} |")
+    if len(codes) > 1:  # paired wall-time ratios, this checkout's against the other's
+        for m in args.methods.split(","):
+            mine = [r["wall_s"] for r in runs if r["method"] == m]
+            theirs = [r["wall_s"] for r in runs if r["method"] == m + codes[1][0]]
+            ratios = [a / b for a, b in zip(mine, theirs, strict=True)]
+            md.append("")
+            md.append(f"{m}: wall time against{codes[1][0]}, paired: median ratio "
+                      f"{median(ratios):.3f} (min {min(ratios):.3f}, max {max(ratios):.3f}, "
+                      f"{len(ratios)} pairs)")
     text = "\n".join(md) + "\n"
     print(text)
     if args.out is not None:
