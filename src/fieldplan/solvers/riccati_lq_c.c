@@ -175,6 +175,23 @@ static void mirror(int n, double *a, int lda) {
   for (int i = 0; i < n; i++)
     for (int j = i + 1; j < n; j++) a[IDX(i, j, lda)] = a[IDX(j, i, lda)];
 }
+/* a[i, l] -= w[i ws] col[l] for j < l <= i < n: the right-looking update of the lower
+   triangle after column j (each row's update one contiguous axpy) */
+static void trailing_update(int n, int j, double *a, const double *w, int ws,
+                            const double *col) {
+  for (int i = j + 1; i < n; i++) {
+    double *ai = a + IDX(i, 0, n);
+    double wi = w[(size_t)i * ws];
+    for (int l = j + 1; l <= i; l++) ai[l] -= wi * col[l];
+  }
+}
+
+/* zero the strict upper triangle of an n x n matrix */
+static void zero_upper(int n, double *a) {
+  for (int i = 0; i < n; i++)
+    for (int j = i + 1; j < n; j++) a[IDX(i, j, n)] = 0.0;
+}
+
 /* lower Cholesky factor of a symmetric n x n matrix in place (upper part zeroed); 0: ok.
    Right-looking: column j is copied to col (n doubles) so that each row's update is one
    contiguous axpy (the compiler vectorizes it; a dot-product form would not be). */
@@ -186,14 +203,9 @@ static int chol(int n, double *a, double *col) {
     a[IDX(j, j, n)] = d;
     double di = 1.0 / d;
     for (int i = j + 1; i < n; i++) col[i] = a[IDX(i, j, n)] *= di;
-    for (int i = j + 1; i < n; i++) {
-      double *ai = a + IDX(i, 0, n);
-      double w = col[i];
-      for (int l = j + 1; l <= i; l++) ai[l] -= w * col[l];
-    }
+    trailing_update(n, j, a, col, 1, col);
   }
-  for (int i = 0; i < n; i++)
-    for (int j = i + 1; j < n; j++) a[IDX(i, j, n)] = 0.0;
+  zero_upper(n, a);
   return 0;
 }
 
@@ -217,14 +229,9 @@ static int ldl(int n, double *a, double *d, double *col) {
       if (!(fabs(l) <= 1e4)) return 1;
       a[IDX(i, j, n)] = l;
     }
-    for (int i = j + 1; i < n; i++) {
-      double *ai = a + IDX(i, 0, n);
-      double w = ai[j];
-      for (int l = j + 1; l <= i; l++) ai[l] -= w * col[l];
-    }
+    trailing_update(n, j, a, a + j, n, col);
   }
-  for (int i = 0; i < n; i++)
-    for (int j = i + 1; j < n; j++) a[IDX(i, j, n)] = 0.0;
+  zero_upper(n, a);
   return 0;
 }
 
