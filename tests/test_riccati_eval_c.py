@@ -213,15 +213,16 @@ def test_fallback_when_compiling_fails(tmp_path, monkeypatch: pytest.MonkeyPatch
 
 
 @pytest.mark.parametrize("m, d, goals", [(1, 2, True), (5, 2, True), (5, 3, True), (5, 2, False)])
-def test_row_jacobian_is_the_dense_one(m: int, d: int, goals: bool) -> None:
-    """:class:`~fieldplan.solvers.riccati_ocp.RowJacobian`: the nonzeros of
-    :func:`~fieldplan.solvers.riccati_ocp.path_rows`' Jacobian, and its two products."""
+def test_row_jacobian_is_the_dense_one(lib_path: object, m: int, d: int, goals: bool) -> None:
+    """:class:`~fieldplan.solvers.riccati_ocp.RowJacobian`: the nonzeros of the compiled
+    evaluator's path Jacobian (its own formulas), and its two products."""
     rng = np.random.default_rng(7 * m + d)
     k = 9
     o = _problem(m, d, True, goals, k, rng)
+    ev = rc.CompiledStage(o, lib_path)  # type: ignore[arg-type]
     x, _, _ = _iterate(o, k, rng)
     for last in (True, False):
-        dense = ocp.path_rows(o, x, last).jac
+        dense = ev.path(x, last).jac
         rj = ocp.RowJacobian(o, k)
         vals = rj.values(o, x, last)
         rebuilt = np.zeros_like(dense)

@@ -269,26 +269,17 @@ def path_rows(o: OcpData, x: np.ndarray, last: bool) -> PathRows:
     pos = x.reshape(n, o.n_objects, 2 * d)[..., 0::2]  # scaled
     rows = len(o.pairs) + len(o.goals)
     value = np.zeros((n, rows))
-    jac = np.zeros((n, rows, o.nx))
     if len(o.pairs):
-        ka, kb = o.pairs[:, 0], o.pairs[:, 1]
-        diff = pos[:, ka] - pos[:, kb]  # (n, P, D)
-        sc = o.s_p**2 / o.dmin**2
-        value[:, :len(ka)] = sc * np.sum(diff * diff, axis=2) - 1.0
-        pr = np.arange(len(ka))
-        for ax in range(d):
-            jac[:, pr, ka * 2 * d + 2 * ax] = 2 * sc * diff[..., ax]
-            jac[:, pr, kb * 2 * d + 2 * ax] = -2 * sc * diff[..., ax]
+        diff = pos[:, o.pairs[:, 0]] - pos[:, o.pairs[:, 1]]  # (n, P, D)
+        value[:, :len(o.pairs)] = o.s_p**2 / o.dmin**2 * np.sum(diff * diff, axis=2) - 1.0
     if len(o.goals) and last:
         gi = len(o.pairs) + np.arange(len(o.goals))
         diff = pos[-1, o.goals] * o.s_p - o.goal_center  # (G, D), m
-        sc = 1.0 / o.goal_tol**2
-        value[-1, gi] = 1.0 - sc * np.sum(diff * diff, axis=1)
-        for ax in range(d):
-            jac[-1, gi, o.goals * 2 * d + 2 * ax] = -2 * sc * diff[:, ax] * o.s_p
+        value[-1, gi] = 1.0 - np.sum(diff * diff, axis=1) / o.goal_tol**2
     if len(o.goals) and n > (1 if last else 0):
         value[: n - 1 if last else n, len(o.pairs):] = 1.0  # no goal rows there
-    return PathRows(value, jac)
+    rj = RowJacobian(o, n)
+    return PathRows(value, rj.dense(rj.values(o, x, last)))
 
 
 class RowJacobian:
@@ -333,6 +324,15 @@ class RowJacobian:
             diff = pos[-1, o.goals] * o.s_p - o.goal_center  # (G, D), m
             vals[-1, n_p:, :d] = -2 / o.goal_tol[:, None] ** 2 * diff * o.s_p
         return vals
+
+    def dense(self, vals: np.ndarray) -> np.ndarray:
+        """The ``(n, R, nx)`` Jacobian of ``vals``."""
+        n, n_rows, width = vals.shape
+        out = np.zeros((n, n_rows, self.nx))
+        rows = np.arange(n_rows)
+        for c in range(width):  # one column of each row at a time: a goal's repeats add
+            out[:, rows, self.cols[:, c]] += vals[:, :, c]
+        return out
 
     def dot(self, vals: np.ndarray, dx: np.ndarray) -> np.ndarray:
         """``J dx``: ``(n, R)`` of ``dx (n, nx)``."""
