@@ -152,15 +152,20 @@ def test_each_object_is_drawn_at_its_start_and_its_goal(browser, pages, name):
 
 
 def test_play_advances_time_and_pause_stops_it(browser, pages):
+    from selenium.webdriver.support.select import Select
+
     open_view(browser, pages["run"])
     api = "return fieldplanViewer."
     assert browser.execute_script(api + "time()") == 0.0
+    # a quarter speed: a loaded machine's slow clicks must not reach the run's end (where
+    # playback stops, and the click meant to pause would start it again)
+    Select(browser.find_element("id", "speed")).select_by_value("0.25")
     play = browser.find_element("id", "play")
     play.click()
     time.sleep(0.5)
     t1 = browser.execute_script(api + "time()")
     assert browser.execute_script(api + "isPlaying()")
-    assert 0.1 < t1 < 1.0  # half a second at 1x, with start-up slack
+    assert 0.02 < t1 < 0.5  # half a second at 0.25x, with start-up slack
     play.click()
     t2 = browser.execute_script(api + "time()")
     time.sleep(0.3)
@@ -191,6 +196,8 @@ def test_keyboard_and_speed(browser, pages):
 
     def played(speed: str, seconds: float) -> float:
         Select(browser.find_element("id", "speed")).select_by_value(speed)
+        # from the start: the end, where playback stops, stays out of reach of slow keys
+        browser.execute_script("fieldplanViewer.setTime(fieldplanViewer.start)")
         before = browser.execute_script("return fieldplanViewer.time()")
         body.send_keys(" ")
         time.sleep(seconds)
@@ -199,7 +206,7 @@ def test_keyboard_and_speed(browser, pages):
         return browser.execute_script("return fieldplanViewer.time()") - before
 
     slow = played("0.25", 0.4)  # about 0.1 s of the 1 s plan
-    fast = played("2", 0.2)  # about 0.4 s
+    fast = played("1", 0.3)  # about 0.3 s
     assert 0 < slow < 0.3
     assert fast > 2 * slow
 
