@@ -97,8 +97,8 @@ def bend_paths(scenario: Scenario, positions: np.ndarray, amount: float) -> np.n
 #: ``border_swap(32, grid=(16, 16), horizon=6.0)`` (linear start, riccati method, no
 #: fallback) the half-pitch bend puts the balls of four lanes one pitch apart (two bending
 #: towards each other from either axis) on one point at mid-path: ``Restoration_Failed``
-#: after 2 iterations. A 0.3-pitch bend (0.18 of the distance) solves on: cost 2.938 after
-#: 100 iterations, 2.7375 after 200 (not yet converged); a 0.7-pitch one (0.43) was
+#: after 2 iterations. A 0.3-pitch bend (0.18 of the distance) converges: 229 iterations,
+#: cost 2.61081, checked (cost 2.938 after 100 iterations); a 0.7-pitch one (0.43) was
 #: slower, still 15.03 after 120. Sixteen balls (``border_swap(16, grid=(12, 12))``, 0.41)
 #: and the main job (``examples/rearrange8.toml``, RRT start: 0.41) keep the half pitch.
 BEND_CLEARANCE = 0.15
