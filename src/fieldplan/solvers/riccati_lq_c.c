@@ -432,6 +432,24 @@ static void trmv(int n, const double *T, int si, int sl, int tri, const double *
   }
 }
 
+/* dv = -rh + R^-1 G^T Xi G rh, rh = R^-1 hv, with Xi = L^-T (I - V D V^T) L^-1: the
+   commands' step of one stage from hv = r + S dx + G^T (e + ...), given in va (va is left
+   holding rh; vf, vf2, vf3: nf doubles of scratch); lower: V^T is lower triangular */
+static void command_step(int nf, int na, const double *Gk, const double *rinv,
+                         const double *Li, const double *Vt, const double *D, int lower,
+                         double *va, double *vf, double *vf2, double *vf3, double *dv) {
+  for (int a = 0; a < na; a++) va[a] *= rinv[a];
+  for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
+  trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
+  trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
+  for (int f = 0; f < nf; f++) vf3[f] *= D[f];
+  trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
+  for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
+  trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
+  gemv_t(nf, na, Gk, na, vf2, 0.0, dv);
+  for (int a = 0; a < na; a++) dv[a] = rinv[a] * dv[a] - va[a];
+}
+
 /* doubles of workspace fp_riccati needs */
 static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
@@ -519,7 +537,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *ev = t; t += nf;
   double *va = t; t += na;
   double *vs = t; t += ns;
-    double *gK = t; t += nfx + 1; /* dx_K[fixed] of the step with nu = 0 (see below) */
+  double *gK = t; t += nfx + 1; /* dx_K[fixed] of the step with nu = 0 (see below) */
   double *vb = t; t += nx;      /* b_k: dx_{k+1} of that step where dx_k = 0 */
   double *va2 = t; t += na;
   double *colb = t; t += nf;    /* ldl's column */
@@ -714,16 +732,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
          the stage is in cache, instead of a second forward pass over all stages. */
       memcpy(va2, rk, sizeof(double) * (size_t)na);
       gemv_t(nf, na, Gk, na, ek, 1.0, va2);
-      for (int a = 0; a < na; a++) va2[a] *= rinv[a];
-      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va2);
-      trmv(nf, Li, nf, 1, 1, vf2, vf);
-      trmv(nf, Vt, nf, 1, vflag ? 1 : 0, vf, vf3);
-      for (int f = 0; f < nf; f++) vf3[f] *= D[f];
-      trmv(nf, Vt, 1, nf, vflag ? 2 : 0, vf3, vf2);
-      for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
-      trmv(nf, Li, 1, nf, 2, vf, vf2);
-      gemv_t(nf, na, Gk, na, vf2, 0.0, va);
-      for (int a = 0; a < na; a++) va[a] = rinv[a] * va[a] - va2[a];
+      command_step(nf, na, Gk, rinv, Li, Vt, D, vflag != 0, va2, vf, vf2, vf3, va);
       for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
       memcpy(vb, ck, sizeof(double) * (size_t)nx);
       for (int f = 0; f < nf; f++)
@@ -771,17 +780,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     for (int j = 0; j < ns; j++) vs[j] = dxk[scol[j]];
     gemv_t(ns, na, ScTk, na, vs, 1.0, va);
     gemv_t(nf, na, Gk, na, vf, 1.0, va);
-    for (int a = 0; a < na; a++) va[a] *= rinv[a];
-    for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), va);
-    int lower = vlow[k] != 0.0;
-    trmv(nf, Li, nf, 1, 1, vf2, vf);                /* w = L^-1 G rh */
-    trmv(nf, Vt, nf, 1, lower ? 1 : 0, vf, vf3);    /* V^T w */
-    for (int f = 0; f < nf; f++) vf3[f] *= D[f];
-    trmv(nf, Vt, 1, nf, lower ? 2 : 0, vf3, vf2);   /* V D V^T w */
-    for (int f = 0; f < nf; f++) vf[f] -= vf2[f];
-    trmv(nf, Li, 1, nf, 2, vf, vf2);                /* Xi G rh = L^-T (w - V D V^T w) */
-    gemv_t(nf, na, Gk, na, vf2, 0.0, dvk);
-    for (int a = 0; a < na; a++) dvk[a] = rinv[a] * dvk[a] - va[a];
+    command_step(nf, na, Gk, rinv, Li, Vt, D, vlow[k] != 0.0, va, vf, vf2, vf3, dvk);
     /* dx+ = A dx + Gam G dv + c */
     for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
     for (int b0 = 0; b0 < nx; b0 += bs)
