@@ -278,3 +278,20 @@ def test_inertia_test_is_the_kkt_matrix_inertia() -> None:
     # solved with all terminal components held: among them (measured) the 3rd and 27th
     # systems, whose stages have 1 and 2 negative eigenvalues that the rows absorb
     assert (False, 8) in seen
+
+
+def test_native_library_is_keyed_by_the_cpu(tmp_path, monkeypatch) -> None:
+    """``-march=native`` code may not run on another CPU: a compile cache shared by
+    machines of different kinds keeps one library per kind."""
+    from fieldplan.solvers import compiled
+    from fieldplan.solvers.riccati_lq_c import riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))
+    here = riccati_library().path
+    assert here.stem.endswith("_" + compiled.cpu_tag())
+    monkeypatch.setattr(compiled, "cpu_tag", lambda: "0ther0ne")
+    monkeypatch.setattr(compiled, "build_cached",
+                        lambda path, *args, **kw: path)  # where it would be built
+    assert compiled.compiled_c("riccati", "k", "", ("-march=native",), "x").name.endswith(
+        "_k_0ther0ne.so")
+    assert compiled.compiled_c("riccati", "k", "", ("-O2",), "x").name == "riccati_k.so"

@@ -17,8 +17,10 @@ accepted iterate) with a count of them, so progress can be shown from another th
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -223,12 +225,31 @@ def compiled_source(key: str, source: str) -> Path:
                       "the FATROP kernels").path
 
 
+@functools.lru_cache(maxsize=1)
+def cpu_tag() -> str:
+    """A short key of this CPU (its model and instruction-set flags), for code compiled
+    with ``-march=native``: such a library may not run on another CPU, e.g. where the
+    compile cache is in a home folder shared by machines of different kinds."""
+    text = platform.machine() + "|" + platform.processor()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.startswith(("model name", "flags", "Features", "CPU part")):
+                    text += "|" + line.strip()
+                elif not line.strip():  # the first processor's block is enough
+                    break
+    except OSError:
+        pass
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
 def compiled_c(name: str, key: str, source: str, flags: tuple[str, ...], what: str,
                log: Callable[[str], None] | None = None) -> CompiledLibrary:
     """A shared library compiled from one C ``source`` with ``flags`` (and ``-lm``), from
     the compile cache (file ``{name}_{key}.so``) or compiled now; for libraries whose
     sizes are arguments, compiled once for every problem shape. ``what`` names it in the
-    log line and in errors.
+    log line and in errors. With ``-march=native`` among the flags the file name also
+    carries :func:`cpu_tag`, so that each kind of CPU gets its own library.
 
     Raises
     ------
@@ -237,6 +258,8 @@ def compiled_c(name: str, key: str, source: str, flags: tuple[str, ...], what: s
     """
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
+    if "-march=native" in flags:
+        key = f"{key}_{cpu_tag()}"
 
     def write(tmp: Path) -> tuple[str, Path]:
         cc = which_compiler("CC", "cc", "gcc")
@@ -289,7 +312,7 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 __all__ = [
-    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_c",
+    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_c", "cpu_tag",
     "compiled_library",
     "compiled_source", "shape_key", "slot_copy", "which_compiler",
 ]
