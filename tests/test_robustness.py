@@ -94,6 +94,23 @@ def test_recovery_is_logged_and_recorded(two_ball_swap):
     assert len(no_retry.solver.extra["attempts"]) == 1
 
 
+def test_recovery_from_straight_lines_of_many_objects_tries_the_prioritized_start(
+        two_ball_swap, monkeypatch):
+    """Above the rrt initializer's joint limit its start is straight lines: another seed
+    would give the same, so the retry starts prioritized instead."""
+    from fieldplan.initializers import rrt as rrt_module
+
+    monkeypatch.setattr(rrt_module, "JOINT_MAX_OBJECTS", 1)
+    s = two_ball_swap.with_plan(max_iter=2, init="rrt")
+    plan = plan_with_recovery(s)
+    attempts = plan.solver.extra["attempts"]
+    assert attempts[0]["init"] == "linear: more than 1 objects for the joint rrt"
+    names = [a["strategy"] for a in attempts]
+    assert "rrt-seed" not in names
+    assert attempts[1]["strategy"] == "other-init"
+    assert attempts[1]["init"].startswith("prioritized")
+
+
 def test_warm_start_from_its_own_plan_file_converges_at_once(single_ball, tmp_path):
     """The plan file carries the multipliers: a replan of the unchanged problem from it is
     a primal-dual warm start that IPOPT accepts within a few iterations."""
@@ -127,8 +144,9 @@ def test_warm_start_after_moving_one_start(two_ball_swap):
 
 
 def test_a_moved_start_bends_the_old_path_only_near_the_start(two_ball_swap):
-    """The start's change fades out over the first START_FADE of the horizon: beyond it the
-    guess is the old plan's path, before it a linear blend."""
+    """The start's change fades out smoothly over the first START_FADE of the horizon:
+    beyond it the guess is the old plan's path, before it ``1 - 3u^2 + 2u^3`` of the
+    change; the velocities are the bent path's (the old ones plus the bend's rate)."""
     from fieldplan.initializers.warm import START_FADE
 
     cold = plan_scenario(two_ball_swap)
@@ -139,14 +157,27 @@ def test_a_moved_start_bends_the_old_path_only_near_the_start(two_ball_swap):
     n = len(cold.times)
     s = np.linspace(0.0, 1.0, n)
     pos, old = guess.states[..., 0::2], cold.positions()
+    vel, old_vel = guess.states[..., 1::2], cold.velocities()
     np.testing.assert_allclose(pos[0, 0], moved.objects[0].start)
     far = s >= START_FADE
     assert far.sum() > n // 2
     np.testing.assert_allclose(pos[far], old[far])
+    np.testing.assert_allclose(vel[far][:-1], old_vel[far][:-1])
     k = int(np.argmax(s >= START_FADE / 2))  # about half-way through the fade
-    expected = old[k, 0] + (1 - s[k] / START_FADE) * np.array([0.0, 0.004])
+    u = s[k] / START_FADE
+    expected = old[k, 0] + (1 - 3 * u**2 + 2 * u**3) * np.array([0.0, 0.004])
     np.testing.assert_allclose(pos[k, 0], expected, atol=1e-12)
+    rate = -6 * u * (1 - u) / START_FADE / cold.horizon * np.array([0.0, 0.004])
+    np.testing.assert_allclose(vel[k, 0], old_vel[k, 0] + rate, atol=1e-12)
+    np.testing.assert_allclose(vel[0, 0], moved.objects[0].start_velocity)
+    # the bent velocities are the bent positions' rate of change (central differences)
+    h = cold.horizon / (n - 1)
+    mid = slice(1, k + 1)
+    fd = (pos[2:k + 2, 0] - pos[0:k, 0]) / (2 * h)
+    np.testing.assert_allclose(vel[mid, 0] - old_vel[mid, 0],
+                               fd - (old[2:k + 2, 0] - old[0:k, 0]) / (2 * h), atol=5e-4)
     np.testing.assert_allclose(pos[:, 1], old[:, 1])  # the other ball did not move
+    np.testing.assert_allclose(vel[:, 1], old_vel[:, 1])
 
 
 def test_same_scenario_seed_and_method_give_the_same_plan_bit_for_bit(two_ball_swap):

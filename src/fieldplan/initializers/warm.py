@@ -1,12 +1,14 @@
 """Warm start from an earlier plan, shifted and re-timed to a changed scenario.
 
 For replanning after a small change of a start or a goal: the old positions are
-re-timed onto the new knot grid, and each object's path is bent linearly so that it starts
-at the new start and ends at the new goal (``p(s) + w(s) dstart + s dgoal``, where the
-start's change fades out over the first :data:`START_FADE` of the horizon, ``w(s) = max(0,
-1 - s / START_FADE)``). The old commands are re-timed too, so the solver starts near the
-old optimum; on the same knot grid and horizon the old plan's multipliers
-(:attr:`~fieldplan.plan.Plan.duals`) go along, for a primal-dual warm start.
+re-timed onto the new knot grid, and each object's path is bent so that it starts at the
+new start and ends at the new goal (``p(s) + w(s) dstart + s dgoal``, where the start's
+change fades out smoothly over the first :data:`START_FADE` of the horizon, ``w = 1 - 3 u^2
++ 2 u^3`` with ``u = min(s / START_FADE, 1)``, so that the bend leaves the start with the
+start's own velocity and joins the old path without a kink); the velocities get the bend's
+rate of change, so the bent states stay consistent. The old commands are re-timed too, so
+the solver starts near the old optimum; on the same knot grid and horizon the old plan's
+multipliers (:attr:`~fieldplan.plan.Plan.duals`) go along, for a primal-dual warm start.
 """
 
 from __future__ import annotations
@@ -21,13 +23,23 @@ from ..plan import Plan
 from ..scenario import Scenario
 from . import InitialGuess
 
-#: A moved start bends the old path over this fraction of the horizon only (linearly fading
-#: out), not over all of it. Measured with the riccati method, each start moved by 5 mm in a
-#: random direction: on the eight-ball benchmark (one move per ball) 288 iterations in
-#: all against 437 with the bend over the whole horizon (0.05: 374, 0.2: 331, 0.3: 302, the
-#: start knot alone: 305), the same summed cost; on 13 moves in six generated scenarios of
-#: 4-8 balls, 275 against 354 (at most one more on any move), the same costs.
-START_FADE = 0.1
+#: A moved start bends the old path over this fraction of the horizon only, not over all of
+#: it. Measured with the riccati method on the eight-ball benchmark, one start moved by 5 mm
+#: in a random direction per ball (``benchmarks/bench_warm.py``, seeds 13, 5 and 21: 24
+#: moves): the smooth bend over 0.2 with its velocities took 714 iterations in all (239,
+#: 241, 234 by seed) against 794 (262, 269, 263) with the earlier bend, linear over 0.1
+#: with the old velocities; the summed costs are the same within 0.06 %. The smooth bend
+#: over 0.3: 758 with its velocities, 751 without. Elsewhere it changes little: three moves
+#: each on ``border_swap(4)``, ``swap_line(3)``, ``border_swap(8)`` and ``rearrange8()``
+#: planned in the process, 331 iterations against 328. The linear bend had been measured
+#: against one over the whole horizon: 288 iterations against 437 on seed 13.
+START_FADE = 0.2
+
+
+def _fade(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The start's weight ``w(s)`` and its derivative ``dw/ds`` (module docstring)."""
+    u = np.clip(s / START_FADE, 0.0, 1.0)
+    return 1.0 - u * u * (3.0 - 2.0 * u), -6.0 * u * (1.0 - u) / START_FADE
 
 
 def _retime(values: np.ndarray, n_new: int) -> np.ndarray:
@@ -65,10 +77,11 @@ def guess_from_plan(scenario: Scenario, plan: Plan, n_actuators: int) -> Initial
             inside = np.linalg.norm(pos[-1, j] - np.asarray(o.goal)) <= o.goal_tolerance
             if inside:
                 d_goal[j] = 0.0
-    fade = np.clip(1.0 - s / START_FADE, 0.0, 1.0)  # the start's change, only near the start
+    fade, dfade = _fade(s)  # the start's change, only near the start
     pos = pos + fade * d_start[None] + s * d_goal[None]
     scale = plan.horizon / horizon
-    vel = _retime(plan.velocities(), n) * scale
+    # the bent path's velocity: the old one re-timed plus the bend's (d/dt = d/ds / horizon)
+    vel = _retime(plan.velocities(), n) * scale + (dfade * d_start[None] + d_goal[None]) / horizon
     vel[0] = [o.start_velocity for o in scenario.objects]
     vel[-1] = [o.goal_velocity for o in scenario.objects]
     commands = _retime(plan.commands, n - 1)
