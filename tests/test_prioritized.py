@@ -146,10 +146,24 @@ def test_rrt_fallback_failing_too_raises_both(monkeypatch):
         RRTInitializer(fallback_time_limit=0.05).positions(corridor(0.001), 21, 0)
 
 
-def test_rrt_plans_prioritized_above_its_joint_limit(monkeypatch):
+def test_rrt_plans_prioritized_above_its_joint_limit_when_asked(monkeypatch):
     monkeypatch.setattr(rrt_module, "plan_joint_path", _joint_fails)  # must not be called
     s = problems.swap_line(3)
-    ini = RRTInitializer(joint_max_objects=2)
+    ini = RRTInitializer(joint_max_objects=2, many="prioritized")
     pos = ini.positions(s, s.plan.n_knots, 0)
     assert ini.label == "prioritized: more than 2 objects for the joint rrt"
     assert knot_problems(s, pos) == []
+
+
+def test_rrt_starts_from_straight_lines_above_its_joint_limit(monkeypatch):
+    monkeypatch.setattr(rrt_module, "plan_joint_path", _joint_fails)  # must not be called
+    monkeypatch.setattr(rrt_module, "JOINT_MAX_OBJECTS", 2)  # the default, read per instance
+    s = problems.swap_line(3)
+    ini = RRTInitializer()
+    pos = ini.positions(s, s.plan.n_knots, 0)
+    assert ini.label == "linear: more than 2 objects for the joint rrt"
+    lines = LinearInitializer().positions(s, s.plan.n_knots, 0)
+    assert np.array_equal(pos, lines)
+    assert knot_problems(s, pos)  # straight lines through each other: the solver bends them
+    with pytest.raises(ValueError, match="many must be"):
+        RRTInitializer(many="joint")

@@ -81,10 +81,8 @@ def test_auto_picks_the_fastest_that_supports_the_scenario():
     assert choose_backend(one, "fatrop")[0].name == "fatrop"  # asked for by name: taken
     sixteen = problems.border_swap(16, grid=(12, 12), horizon=4.0)  # measured: riccati's
     assert choose_backend(sixteen)[0].name == "riccati"
-    many = problems.border_swap(20, grid=(12, 12), horizon=4.0)  # not measured to the end
-    b, why = choose_backend(many)
-    assert b.name == "fast" and "riccati passed over for more than 16 objects" in why
-    assert choose_backend(many, "riccati")[0].name == "riccati"
+    many = problems.border_swap(32, grid=(16, 16), horizon=6.0)  # measured: riccati's
+    assert choose_backend(many)[0].name == "riccati"
 
 
 # ------------------------------------------------------------------ FATROP

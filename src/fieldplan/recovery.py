@@ -3,8 +3,9 @@
 When a solve does not end solved, :func:`plan_with_recovery` retries with other strategies,
 in this order, and stops at the first that gives a solved plan:
 
-1. ``rrt-seed``: another RRT seed (when the RRT initializer was used);
-2. ``other-init``: the other initializer (linear <-> rrt);
+1. ``rrt-seed``: another RRT seed (when the RRT initializer planned the joint RRT);
+2. ``other-init``: the other initializer (linear <-> rrt; prioritized where the rrt
+   initializer started from straight lines, above its joint limit of objects);
 3. ``longer-horizon``: a 1.5 x longer ``max_horizon`` (only with a free final time);
 4. ``relaxed-margin``: half the safety margin, then the full margin again, warm-started from
    the relaxed solution (the relaxed plan itself is never returned).
@@ -33,6 +34,7 @@ from .starts import plan_two_starts, second_start_refused
 def _attempt_record(name: str, plan: Plan) -> dict[str, Any]:
     return {
         "strategy": name,
+        "init": plan.init,
         "status": plan.status.value,
         "cost": plan.cost,
         "iterations": plan.solver.iterations,
@@ -93,9 +95,13 @@ def plan_with_recovery(
     p = scenario.plan
     model = build_model(scenario)
 
+    # the rrt initializer gave straight lines (too many objects for the joint rrt): another
+    # seed would give the same start, the prioritized planner is the other one
+    lines = p.init == "rrt" and plan.init.startswith("linear")
+
     def strategies() -> list[tuple[str, Callable[[], Plan]]]:
         out: list[tuple[str, Callable[[], Plan]]] = []
-        if p.init == "rrt":
+        if p.init == "rrt" and not lines:
             out.append(
                 (
                     "rrt-seed",
@@ -105,7 +111,7 @@ def plan_with_recovery(
                     ),
                 )
             )
-        other = "linear" if p.init == "rrt" else "rrt"
+        other = "prioritized" if lines else "linear" if p.init == "rrt" else "rrt"
         out.append(
             (
                 "other-init",

@@ -19,18 +19,27 @@ import numpy as np
 
 from ..notation import pair_indices
 from ..scenario import Scenario
+from . import LinearInitializer
 from .rrt_paths import JointPath, RRTFailure, plan_joint_path
 from .splines import sample_path
 
 logger = logging.getLogger(__name__)
 
-#: Above this many objects the rrt initializer plans prioritized without trying the joint
-#: RRT. Measured on the border swaps with the riccati method: 12 balls (10 x 10 coils, 3 s)
-#: joint 13.8 s in all, cost 3.623, prioritized 9.5 s, cost 3.754; 16 balls (12 x 12, 4 s)
-#: joint 68.8 s, cost 6.961 (its start alone 25 s), prioritized 34.0 s, cost 2.733; 32 balls:
-#: the joint RRT found no path in 8 tries of 10 s. Eight balls keep the joint RRT (the main
-#: job: cost 5.863 in 1.9 s, prioritized 5.911 in 2.6 s).
+#: Above this many objects the rrt initializer does not try the joint RRT. Measured on the
+#: border swaps with the riccati method: 12 balls (10 x 10 coils, 3 s) joint 13.8 s in all,
+#: cost 3.623, prioritized 9.5 s, cost 3.754; 16 balls (12 x 12, 4 s) joint 68.8 s, cost
+#: 6.961 (its start alone 25 s), prioritized 34.0 s, cost 2.733; 32 balls: the joint RRT
+#: found no path in 8 tries of 10 s. Eight balls keep the joint RRT (the main job: cost 5.863
+#: in 1.9 s, prioritized 5.911 in 2.6 s).
 JOINT_MAX_OBJECTS = 12
+
+#: What the rrt initializer starts from above :data:`JOINT_MAX_OBJECTS` objects: straight
+#: lines (which the solvers' start bends apart), not the prioritized planner. Measured on
+#: the border swaps with the riccati method: 16 balls 12.2 s, 59 iterations, cost 2.765
+#: against 31.5 s, 178 iterations, cost 2.734 prioritized; 32 balls (16 x 16 coils, 6 s,
+#: N = 601) solved and checked from the straight lines (236 iterations, cost 2.611, 293 s)
+#: where the prioritized start stopped unsolved at a 600 s limit (515 iterations).
+MANY_OBJECTS_START = "linear"
 
 #: Clearance the straightened paths keep beyond ``r_k + r_l + r_eps`` at every knot, as a
 #: fraction of ``r_k + r_l + r_eps``.
@@ -174,12 +183,13 @@ def _obstacle_checks(scenario: Scenario) -> list[Any] | None:
 class RRTInitializer:
     """Collision-free paths in the joint configuration space (OMPL RRT-Connect).
 
-    Where the joint planner finds no path in any of its ``tries`` (e.g. 32 balls: a
-    64-dimensional space), the prioritized planner
+    Where the joint planner finds no path in any of its ``tries``, the prioritized planner
     (:class:`~fieldplan.initializers.prioritized.PrioritizedInitializer`) is asked
     instead, if ``fallback``; :attr:`label` then says so (the planning log shows it).
-    Above ``joint_max_objects`` objects the joint planner is not tried at all (see
-    :data:`JOINT_MAX_OBJECTS`).
+    Above ``joint_max_objects`` objects (e.g. 32 balls: a 64-dimensional space) the joint
+    planner is not tried at all: the start is then ``many`` (``"linear"``, straight lines,
+    or ``"prioritized"``; see :data:`JOINT_MAX_OBJECTS` and :data:`MANY_OBJECTS_START`, the
+    defaults of ``joint_max_objects`` and ``many``).
     """
 
     name = "rrt"
@@ -194,15 +204,21 @@ class RRTInitializer:
         straighten: bool = True,
         fallback: bool = True,
         fallback_time_limit: float = 2.0,
-        joint_max_objects: int = JOINT_MAX_OBJECTS,
+        joint_max_objects: int | None = None,
+        many: str | None = None,
     ):
+        many = MANY_OBJECTS_START if many is None else many
+        if many not in ("linear", "prioritized"):
+            raise ValueError(f"many must be 'linear' or 'prioritized', not {many!r}")
         self.time_limit = time_limit
         self.planner = planner
         self.tries = tries
         self.straighten = straighten
         self.fallback = fallback
         self.fallback_time_limit = fallback_time_limit
-        self.joint_max_objects = joint_max_objects
+        self.joint_max_objects = (
+            JOINT_MAX_OBJECTS if joint_max_objects is None else joint_max_objects)
+        self.many = many
 
     def best_path(self, scenario: Scenario, seed: int) -> JointPath:
         """The shortest of ``tries`` joint paths planned with seeds ``seed, seed + 1, ...``."""
@@ -254,7 +270,11 @@ class RRTInitializer:
     def positions(self, scenario: Scenario, n_knots: int, seed: int) -> np.ndarray:
         if self.fallback and scenario.n_objects > self.joint_max_objects:
             why = f"more than {self.joint_max_objects} objects for the joint rrt"
-            return self._prioritized(scenario, n_knots, seed, why)
+            if self.many == "prioritized":
+                return self._prioritized(scenario, n_knots, seed, why)
+            logger.info("rrt initializer: %s; starting from straight lines", why)
+            self.label = f"linear: {why}"
+            return LinearInitializer().positions(scenario, n_knots, seed)
         try:
             path = self.best_path(scenario, seed)
         except RRTFailure as exc:

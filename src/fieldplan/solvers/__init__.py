@@ -151,13 +151,13 @@ class FatropBackend:
         return build_fatrop(scenario, model)
 
 
-#: ``method = "auto"`` passes the riccati method over above this many objects. Measured on
-#: sixteen balls (12 x 12 coils, N = 401), with its pair screening
-#: (``benchmarks/results/session7-m16-*``): linear start 12.2 s at cost 2.765 against
-#: IPOPT's (fast) 95.9 s at 2.762; rrt start (prioritized at 16) 31.5 s at 2.734 against
-#: 225.9 s at 2.733. Above sixteen it is not measured to the end (32 balls: 700 iterations
-#: in 900 s, not converged).
-RICCATI_MAX_OBJECTS = 16
+#: ``method = "auto"`` took the riccati method only up to sixteen objects while 32 balls
+#: did not converge from the prioritized start (700 iterations in 900 s). From straight
+#: lines, the rrt initializer's start above twelve objects now, it solves them: 32 balls
+#: (16 x 16 coils, 6 s, N = 601) in 236 iterations, 312 s, 0.96 GiB, cost 2.611, checked,
+#: where IPOPT (fast) took 7 s an iteration (59 iterations in 411 s, stopped); sixteen
+#: balls 12.0 s against IPOPT's 95.9 s (``benchmarks/results/session7-m16-*``). So it
+#: is never passed over for its number of objects.
 
 
 @dataclass(frozen=True)
@@ -175,9 +175,6 @@ class RiccatiBackend:
         return None  # numpy stands in for the compiled parts where nothing compiles
 
     def not_preferred(self, scenario: Scenario) -> str | None:
-        if scenario.n_objects > RICCATI_MAX_OBJECTS:
-            return (f"more than {RICCATI_MAX_OBJECTS} objects (32 balls did not converge in "
-                    "900 s)")
         return None
 
     def build(self, scenario: Scenario, model: Model) -> Transcription:
