@@ -235,3 +235,33 @@ def test_row_jacobian_is_the_dense_one(lib_path: object, m: int, d: int, goals: 
         _close(rj.dot(vals, dx), np.einsum("kri,ki->kr", dense, dx))
         if goals and last:
             assert np.any(vals[-1, len(o.pairs):] != 0)  # the goal rows are there
+
+
+@pytest.mark.parametrize("k", [2, 9])
+def test_derivatives_split_over_two_threads_are_the_same(lib_path: object, k: int,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """The stages' second half on the helper thread: the same bits as one call, also
+    into reused arrays."""
+    monkeypatch.setattr(compiled, "cores", lambda: 2)
+    rng = np.random.default_rng(4)
+    o = _problem(5, 2, True, True, k, rng)
+    x, v, lam = _iterate(o, k, rng)
+    one = rc.CompiledStage(o, lib_path).derivatives(x, v, lam)  # type: ignore[arg-type]
+    monkeypatch.setattr(rc, "SPLIT_MIN_WORK", 0)
+    calls = []
+    real = rc._helper
+
+    def counted() -> object:
+        calls.append(1)
+        return real()
+
+    monkeypatch.setattr(rc, "_helper", counted)
+    ev = rc.CompiledStage(o, lib_path, reuse=True)  # type: ignore[arg-type]
+    for _ in range(2):
+        for a, b in zip(one, ev.derivatives(x, v, lam), strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert len(calls) == 2  # both calls were split
+    with compiled.second_core():  # another call holds the second core: not split
+        ev.derivatives(x, v, lam)
+    assert len(calls) == 2

@@ -295,3 +295,50 @@ def test_native_library_is_keyed_by_the_cpu(tmp_path, monkeypatch) -> None:
     assert compiled.compiled_c("riccati", "k", "", ("-march=native",), "x").name.endswith(
         "_k_0ther0ne.so")
     assert compiled.compiled_c("riccati", "k", "", ("-O2",), "x").name == "riccati_k.so"
+
+
+def test_second_thread_gives_the_same_bits_and_the_same_refusals(tmp_path, monkeypatch) -> None:
+    """With the stages prepared on a second thread (VERSION 9) every answer is the
+    one-thread answer bit for bit, and every refusal the same: indefinite stages (the
+    backward pass stops while the helper still runs), a singular ``G R^-1 G^T`` that the
+    jitter repairs, and a zero force map at one stage (the helper fails, the pass stops
+    there)."""
+    from dataclasses import replace
+
+    from fieldplan.solvers import riccati_lq_c
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
+    monkeypatch.setattr(riccati_lq_c, "THREAD_MIN_WORK", 0)  # these small problems too
+    path = riccati_library().path
+    one = CompiledLq(path, 4, np.arange(0, 8, 2), threaded=False)
+    two = CompiledLq(path, 4, np.arange(0, 8, 2))
+    problems = [_block_problem(np.random.default_rng(s), n_fixed=8, convex=s % 2 == 0)
+                for s in range(12)]
+    problems += [_block_problem(np.random.default_rng(100 + s), 2, convex=s % 2 == 1)
+                 for s in range(8)]
+    same_place = _block_problem(np.random.default_rng(3), n_fixed=8)
+    G = same_place.G.copy()
+    G[:, 2:4] = G[:, 0:2]
+    problems.append(replace(same_place, G=G))
+    G = same_place.G.copy()
+    G[7] = 0.0
+    problems.append(replace(same_place, G=G))
+    assert one.threads_for(problems[0]) == 1
+    if two.threads_for(problems[0]) != 2:
+        pytest.skip("this process may run on one core only: no second thread")
+    seen = set()
+    for pb in problems:
+        try:
+            ref = one(pb)
+        except InertiaError as exc:
+            with pytest.raises(InertiaError) as got:
+                two(pb)
+            assert str(got.value) == str(exc)
+            seen.add(str(exc).split()[-1])
+            continue
+        got = two(pb)
+        for name in ("dx", "dv", "lam", "nu"):
+            assert np.array_equal(getattr(ref, name), getattr(got, name)), name
+        seen.add("solved")
+    assert {"solved", "definite", "Psi"} <= seen, seen

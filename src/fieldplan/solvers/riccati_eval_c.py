@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Protocol
 
@@ -34,6 +35,21 @@ VERSION = 2
 #: (:mod:`.riccati_lq_c`): on eight balls (K = 200) the derivatives take 1.65 ms against
 #: 2.7 ms with ``-O2`` (medians of 20 calls, the results equal to 3e-15).
 FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+
+#: :meth:`CompiledStage.derivatives` computes the second half of the stages on a second
+#: thread (the library keeps no state, and ctypes lets go of the interpreter during the
+#: call) where :func:`~fieldplan.solvers.compiled.second_core` finds one free and there
+#: are at least this many ``K nx A`` (eight balls: 409 600; one ball: 25 600, where the
+#: hand-over costs about what it saves). The same results either way.
+SPLIT_MIN_WORK = 200_000
+_HELPER: list[ThreadPoolExecutor] = []
+
+
+def _helper() -> ThreadPoolExecutor:
+    """The one worker thread of the split evaluations (started at the first)."""
+    if not _HELPER:
+        _HELPER.append(ThreadPoolExecutor(1, thread_name_prefix="fieldplan-eval"))
+    return _HELPER[0]
 
 #: Largest dimension ``D`` of the compiled kernels (2 and 3 are specialized).
 DMAX = 4
@@ -508,9 +524,22 @@ class CompiledStage:
         g = self._out("G", (k, self.o.n_forces, a))
         s = self._out("S", (k, self.o.n_forces, a))
         q = self._out("Q", (k, nx, nx))
-        self._deriv(self._pi, self._pd, k, x.ctypes.data, v.ctypes.data, lam.ctypes.data,
-                    phi.ctypes.data, jac.ctypes.data, g.ctypes.data, s.ctypes.data,
-                    q.ctypes.data)
+        arrays = (x, v, lam, phi, jac, g, s, q)
+
+        def stages(lo: int, hi: int) -> None:  # stages lo .. hi-1 (every array C-ordered)
+            self._deriv(self._pi, self._pd, hi - lo,
+                        *[arr.ctypes.data + lo * arr.strides[0] for arr in arrays])
+
+        if k * nx * a < SPLIT_MIN_WORK or k < 2:
+            stages(0, k)
+            return phi, jac, g, s, q
+        with _compiled.second_core() as free:
+            if not free:
+                stages(0, k)
+            else:
+                later = _helper().submit(stages, k // 2, k)
+                stages(0, k // 2)
+                later.result()
         return phi, jac, g, s, q
 
     def path(self, x: np.ndarray, last: bool) -> ocp.PathRows:

@@ -22,8 +22,17 @@
  *
  * and Xi = L^-T (I - Z^-1) L^-1 is applied, never formed.  The first term lives on the ns
  * position columns only.  Symmetric products are computed in their lower triangle.
+ *
+ * About half of a stage's work does not depend on the cost-to-go: R^-1, Y = G R^-1 G^T, L,
+ * L^-1, Xt = L^-1 X, S^T R^-1 S - Xt^T Xt and their vectors (prep_stage). With threads = 2
+ * a second thread prepares them, stage K-1 first, ahead of the backward pass, which waits
+ * only where it would overtake it; the same operations in the same order, so the results
+ * are the same bit for bit with one thread or two.
  */
 #include <math.h>
+#include <pthread.h>
+#include <sched.h>
+#include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -450,15 +459,109 @@ static void command_step(int nf, int na, const double *Gk, const double *rinv,
   for (int a = 0; a < na; a++) dv[a] = rinv[a] * dv[a] - va[a];
 }
 
+/* The parts of stage k that do not depend on the cost-to-go (see the top): R^-1 (rinv),
+   L L^T = G R^-1 G^T (L, Li), Xt = L^-1 G R^-1 Sc, Hs = Sc^T R^-1 Sc - Xt^T Xt (lower),
+   gf = L^-1 G R^-1 r and gs = Sc^T R^-1 r - Xt^T gf, each in its stage's slot; GRt, SR, Y,
+   X, ev, va, vf: scratch of the one who prepares. */
+typedef struct {
+  int nf, na, ns;
+  const double *S, *R, *r, *G;
+  double *rinvs, *Lis, *Ls, *Xts, *Hss, *gfs, *gss;
+  double *GRt, *SR, *Y, *X, *ev, *va, *vf;
+  atomic_int ready;  /* the stages from ready on are prepared */
+  atomic_int failed; /* the stage whose G R^-1 G^T is not positive definite, or -1 */
+  atomic_int stop;   /* the backward pass ended: stop preparing */
+  int K;
+} Prep;
+
+static int prep_stage(Prep *p, int k) {
+  int nf = p->nf, na = p->na, ns = p->ns;
+  size_t nff = (size_t)nf * nf, nfs = (size_t)nf * ns, nas = (size_t)na * ns;
+  const double *Gk = p->G + (size_t)nf * na * k, *rk = p->r + (size_t)na * k;
+  const double *ScTk = p->S + nas * k; /* S's position columns, transposed (ns x na) */
+  double *rinv = p->rinvs + (size_t)na * k, *L = p->Ls + nff * k, *Li = p->Lis + nff * k;
+  double *Xt = p->Xts + nfs * k, *Hs = p->Hss + (size_t)ns * ns * k;
+  double *gf = p->gfs + (size_t)nf * k, *gs = p->gss + (size_t)ns * k;
+  double *GRt = p->GRt, *SR = p->SR, *Y = p->Y, *X = p->X, *va = p->va, *vf = p->vf;
+  for (int a = 0; a < na; a++) rinv[a] = 1.0 / p->R[IDX(k, a, na)];
+  /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
+  for (int f = 0; f < nf; f++)
+    for (int a = 0; a < na; a++) GRt[IDX(f, a, na)] = Gk[IDX(f, a, na)] * rinv[a];
+  for (int j = 0; j < ns; j++) {
+    const double *sj = ScTk + IDX(j, 0, na);
+    double *o = SR + IDX(j, 0, na);
+    for (int a = 0; a < na; a++) o[a] = sj[a] * rinv[a];
+  }
+  gemm_nt(nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
+  mirror(nf, Y, nf);
+  gemm_nt(nf, ns, na, 1.0, Gk, na, SR, na, 0.0, X, ns, 0);
+  /* L L^T = Y */
+  memcpy(L, Y, sizeof(double) * nff);
+  if (chol(nf, L, p->ev)) {
+    /* objects at one place have equal force maps, and Y is singular. The step depends on
+       Y through Xi = W (I + Y W)^-1, continuously: a jitter of JITTER times Y's largest
+       diagonal entry changes it by about that much (relative) */
+    double dmax = 0.0;
+    for (int f = 0; f < nf; f++) dmax = Y[IDX(f, f, nf)] > dmax ? Y[IDX(f, f, nf)] : dmax;
+    for (int f = 0; f < nf; f++) Y[IDX(f, f, nf)] += JITTER * dmax;
+    memcpy(L, Y, sizeof(double) * nff);
+    if (!(dmax > 0.0) || chol(nf, L, p->ev)) return 3;
+  }
+  tri_inv(nf, L, Li);
+  /* Xt = L^-1 X;  Hs = Sc^T R^-1 Sc - Xt^T Xt  (ns x ns, lower) */
+  gemm(nf, ns, nf, 1.0, Li, nf, 1, X, ns, 0.0, Xt, ns, OP_A_LOWER);
+  gemm_nt(ns, ns, na, 1.0, ScTk, na, SR, na, 0.0, Hs, ns, 1);
+  gemm(ns, ns, nf, -1.0, Xt, 1, ns, Xt, ns, 1.0, Hs, ns, C_LOWER);
+  /* gf = L^-1 gr (gr = GR r);  gs = Sc^T R^-1 r - Xt^T gf */
+  for (int a = 0; a < na; a++) va[a] = rinv[a] * rk[a];
+  for (int f = 0; f < nf; f++) vf[f] = dot(na, Gk + IDX(f, 0, na), va);
+  trmv(nf, Li, nf, 1, 1, vf, gf);
+  for (int j = 0; j < ns; j++) gs[j] = dot(na, ScTk + IDX(j, 0, na), va);
+  for (int f = 0; f < nf; f++) {
+    const double *xf = Xt + IDX(f, 0, ns);
+    double w = gf[f];
+    for (int j = 0; j < ns; j++) gs[j] -= xf[j] * w;
+  }
+  return 0;
+}
+
+/* the preparing thread: stages K-1 down to 0, each published once written */
+static void *prep_all(void *arg) {
+  Prep *p = arg;
+  for (int k = p->K - 1; k >= 0; k--) {
+    if (atomic_load_explicit(&p->stop, memory_order_relaxed)) break;
+    if (prep_stage(p, k)) {
+      atomic_store_explicit(&p->failed, k, memory_order_relaxed);
+      atomic_store_explicit(&p->ready, k, memory_order_release);
+      break;
+    }
+    atomic_store_explicit(&p->ready, k, memory_order_release);
+  }
+  return NULL;
+}
+
+/* wait until stage k is prepared (a short spin, then yielding the core); 0 or 3 */
+static int prep_wait(Prep *p, int k) {
+  for (long spins = 0; atomic_load_explicit(&p->ready, memory_order_acquire) > k; spins++) {
+    if (spins > 4096) sched_yield();
+#if defined(__x86_64__) || defined(__i386__)
+    else __builtin_ia32_pause();
+#endif
+  }
+  return atomic_load_explicit(&p->failed, memory_order_relaxed) == k ? 3 : 0;
+}
+
 /* doubles of workspace fp_riccati needs */
 static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
   size_t nxf = (size_t)nx * nfx, nfp = (size_t)nf * nfx, nfs = (size_t)nf * ns;
   size_t nas = (size_t)na * ns;
   size_t per_knot = nxx + nx + nxf, per_stage = nfn + nf + na + 2 * nff + nf + 1;
+  per_stage += nff + nfs + (size_t)ns * ns + nf + ns; /* prep_stage's: L, Xt, Hs, gf, gs */
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
-                 + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + nf + 64;
+                 + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + nf + 64
+                 + (size_t)na + 2 * (size_t)nf; /* prep_stage's own scratch vectors */
   return per_knot * (size_t)(K + 1) + per_stage * (size_t)K + tmp_n;
 }
 
@@ -470,12 +573,13 @@ long fp_riccati_work(int K, int nx, int nf, int na, int nfx, int ns) {
 
 /* Return codes: 0 solved; 1 wrong inertia; 2 singular; 3 G R^-1 G^T not positive
    definite; 4 out of memory.  n_neg_out: negative eigenvalues of the stages and of Psi
-   (the stages' count stops once it exceeds nfx: Psi cannot make up for more). */
+   (the stages' count stops once it exceeds nfx: Psi cannot make up for more).  threads:
+   2 prepares the stages on a second thread (1: all on the caller's). */
 int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int *scol,
                const double *Q, const double *q, const double *S, const double *R,
                const double *r, const double *A, const double *G, const double *c,
                const double *gam, const int *fidx, const double *e, double *dx, double *dv,
-               double *lam, double *nu, int *n_neg_out, double *work) {
+               double *lam, double *nu, int *n_neg_out, double *work, int threads) {
   /* Gam's nonzeros, column by column (at most two) */
   int grow[2 * 256];
   double gval[2 * 256];
@@ -502,14 +606,15 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *Es = Pis + nxf * (K + 1), *es = Es + nfn * K, *rinvs = es + (size_t)nf * K;
   double *Lis = rinvs + (size_t)na * K, *Vts = Lis + nff * K, *Ds = Vts + nff * K;
   double *vlow = Ds + (size_t)nf * K; /* 1: V^T lower triangular (Z positive definite) */
-  double *t = vlow + K;
+  double *Ls = vlow + K, *Xts = Ls + nff * K, *Hss = Xts + nfs * K;
+  double *gfs = Hss + (size_t)ns * ns * K, *gss = gfs + (size_t)nf * K;
+  double *t = gss + (size_t)ns * K;
   double *PGt = t; t += nfn; /* (P Gam)^T (nf x nx) */
   double *Ot = t; t += nfn;  /* L^-1 Om (nf x nx) */
   double *Oc = t; t += nfn;  /* V^T Ot */
   double *DOc = t; t += nfn; /* D Oc */
   double *W = t; t += nff;
   double *Y = t; t += nff;
-  double *L = t; t += nff;
   double *B1 = t; t += nff;
   double *Mw = t; t += nff;
   double *Zc = t; t += nff;
@@ -517,8 +622,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   t += nas;
   double *SR = t; t += nas;             /* Sc^T R^-1 (ns x na) */
   double *X = t; t += nfs;              /* G R^-1 Sc (nf x ns) */
-  double *Xt = t; t += nfs;             /* L^-1 X */
-  double *Hs = t; t += (size_t)ns * ns;
   double *HO = t; t += nxx;
   double *PAf = t; t += nxx;
   double *APA = t; t += nxx;
@@ -541,6 +644,16 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *vb = t; t += nx;      /* b_k: dx_{k+1} of that step where dx_k = 0 */
   double *va2 = t; t += na;
   double *colb = t; t += nf;    /* ldl's column */
+  Prep prep = {.nf = nf, .na = na, .ns = ns, .S = S, .R = R, .r = r, .G = G,
+               .rinvs = rinvs, .Lis = Lis, .Ls = Ls, .Xts = Xts, .Hss = Hss, .gfs = gfs,
+               .gss = gss, .GRt = GRt, .SR = SR, .Y = Y, .X = X, .ev = t, .va = t + nf,
+               .vf = t + nf + na, .K = K};
+  t += 2 * (size_t)nf + na;
+  atomic_init(&prep.ready, K);
+  atomic_init(&prep.failed, -1);
+  atomic_init(&prep.stop, 0);
+  pthread_t helper;
+  int threaded = threads > 1 && K > 1 && pthread_create(&helper, NULL, prep_all, &prep) == 0;
   int n_neg = 0, ret = 0, psi_neg = 0;
   /* terminal cost-to-go: the held components' curvature moved into the gradient */
   double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + nxf * K;
@@ -564,7 +677,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     double *Pin = Pis + nxf * (k + 1);
     double *rinv = rinvs + (size_t)na * k, *Ek = Es + nfn * k, *ek = es + (size_t)nf * k;
     double *Li = Lis + nff * k, *Vt = Vts + nff * k, *D = Ds + (size_t)nf * k;
-    for (int a = 0; a < na; a++) rinv[a] = 1.0 / R[IDX(k, a, na)];
+    const double *L = Ls + nff * k, *Xt = Xts + nfs * k, *Hs = Hss + (size_t)ns * ns * k;
     /* PG = P Gam; W = Gam^T P Gam; E = Gam^T P A = PG^T A (nf x nx) */
     for (int f = 0; f < nf; f++) {  /* P is symmetric: (P Gam)^T's rows are Gam^T P's */
       double *o = PGt + IDX(f, 0, nx);
@@ -592,31 +705,9 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
       ek[f] = s;
     }
-    /* GR = G R^-1, Y = GR G^T, Sc = S's columns scol, X = GR Sc */
-    for (int f = 0; f < nf; f++)
-      for (int a = 0; a < na; a++) GRt[IDX(f, a, na)] = Gk[IDX(f, a, na)] * rinv[a];
-    const double *ScTk = S + nas * k; /* S's position columns, transposed (ns x na) */
-    for (int j = 0; j < ns; j++) {
-      const double *sj = ScTk + IDX(j, 0, na);
-      double *o = SR + IDX(j, 0, na);
-      for (int a = 0; a < na; a++) o[a] = sj[a] * rinv[a];
-    }
-    gemm_nt(nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
-    mirror(nf, Y, nf);
-    gemm_nt(nf, ns, na, 1.0, Gk, na, SR, na, 0.0, X, ns, 0);
-    /* L L^T = Y; Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
-    memcpy(L, Y, sizeof(double) * nff);
-    if (chol(nf, L, ev)) {
-      /* objects at one place have equal force maps, and Y is singular. The step depends on
-         Y through Xi = W (I + Y W)^-1, continuously: a jitter of JITTER times Y's largest
-         diagonal entry changes it by about that much (relative) */
-      double dmax = 0.0;
-      for (int f = 0; f < nf; f++) dmax = Y[IDX(f, f, nf)] > dmax ? Y[IDX(f, f, nf)] : dmax;
-      for (int f = 0; f < nf; f++) Y[IDX(f, f, nf)] += JITTER * dmax;
-      memcpy(L, Y, sizeof(double) * nff);
-      if (!(dmax > 0.0) || chol(nf, L, ev)) { ret = 3; goto done; }
-    }
-    tri_inv(nf, L, Li);
+    /* the stage's parts that do not depend on P: prepared by the helper, or here */
+    if (threaded ? prep_wait(&prep, k) : prep_stage(&prep, k)) { ret = 3; goto done; }
+    /* Mw = L^T W L; Z = I + Mw = V^-T D^-1 V^-1 */
     gemm(nf, nf, nf, 1.0, W, nf, 1, L, nf, 0.0, B1, nf, 0);
     gemm(nf, nf, nf, 1.0, L, 1, nf, B1, nf, 0.0, Mw, nf, OP_A_UPPER | C_LOWER);
     mirror(nf, Mw, nf);
@@ -658,10 +749,6 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     n_neg += neg;
     if (n_neg > nfx) { ret = 1; goto done; } /* Psi has only nfx eigenvalues */
     int vflag = vlow[k] != 0.0 ? OP_A_LOWER : 0;
-    /* Xt = L^-1 X;  Hs = Sc^T R^-1 Sc - Xt^T Xt  (ns x ns, lower) */
-    gemm(nf, ns, nf, 1.0, Li, nf, 1, X, ns, 0.0, Xt, ns, OP_A_LOWER);
-    gemm_nt(ns, ns, na, 1.0, ScTk, na, SR, na, 0.0, Hs, ns, 1);
-    gemm(ns, ns, nf, -1.0, Xt, 1, ns, Xt, ns, 1.0, Hs, ns, C_LOWER);
     /* Ot = L^-1 (X + Y E) = Xt + L^T E;  Oc = V^T Ot;  HO = Oc^T D Oc (lower) */
     gemm(nf, nx, nf, 1.0, L, 1, nf, Ek, nx, 0.0, Ot, nx, OP_A_UPPER);
     for (int f = 0; f < nf; f++)
@@ -688,19 +775,12 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     mirror(nx, Pk, nx);
     /* hx = Sc^T R^-1 r - Xt^T L^-1 gr + Oc^T D V^T L^-1 om  (gr = GR r, om = gr + Y e,
        L^-1 om = L^-1 gr + L^T e);  p_k = q + A^T pc - hx */
-    for (int a = 0; a < na; a++) va[a] = rinv[a] * rk[a];
-    for (int f = 0; f < nf; f++) vf3[f] = dot(na, Gk + IDX(f, 0, na), va);
-    trmv(nf, Li, nf, 1, 1, vf3, vf);  /* L^-1 gr */
+    memcpy(vf, gfs + (size_t)nf * k, sizeof(double) * nf); /* L^-1 gr */
     trmv(nf, L, 1, nf, 2, ek, vf2);   /* L^T e */
     for (int f = 0; f < nf; f++) vf2[f] += vf[f];
     trmv(nf, Vt, nf, 1, vflag ? 1 : 0, vf2, vf3);
     for (int f = 0; f < nf; f++) vf3[f] *= D[f];
-    for (int j = 0; j < ns; j++) vs[j] = dot(na, ScTk + IDX(j, 0, na), va);
-    for (int f = 0; f < nf; f++) {
-      const double *xf = Xt + IDX(f, 0, ns);
-      double w = vf[f];
-      for (int j = 0; j < ns; j++) vs[j] -= xf[j] * w;
-    }
+    memcpy(vs, gss + (size_t)ns * k, sizeof(double) * ns); /* Sc^T R^-1 r - Xt^T L^-1 gr */
     gemv_t(nf, nx, Oc, nx, vf3, 0.0, vx2);
     for (int j = 0; j < ns; j++) vx2[scol[j]] += vs[j];
     at_x(nx, bs, 1, Ak, vx, 1, pk, 1);
@@ -806,6 +886,10 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     nu[i] += s;
   }
 done:
+  if (threaded) {
+    atomic_store_explicit(&prep.stop, 1, memory_order_relaxed);
+    pthread_join(helper, NULL);
+  }
   n_neg_out[0] = n_neg;
   n_neg_out[1] = psi_neg;
   if (!work) free(mem);

@@ -16,13 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import CompiledLibrary, compiled_c, shape_key
+from .compiled import CompiledLibrary, compiled_c, cores, second_core, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 8
+VERSION = 9
 #: Compiler flags (the library is small: it compiles in about a second).
-FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+FLAGS = ("-O3", "-march=native", "-pthread", "-fPIC", "-shared")
+#: A call prepares the stages' parts that do not depend on the cost-to-go on a second
+#: thread (VERSION 9) where :func:`~fieldplan.solvers.compiled.second_core` finds one free
+#: and the problem has at least this many ``K nf na`` (eight balls: 204 800; one ball:
+#: 12 800, where starting a thread costs about what it saves). The same bits either way.
+THREAD_MIN_WORK = 50_000
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
 
 _I = ctypes.POINTER(ctypes.c_int)
@@ -57,11 +62,13 @@ class CompiledLq:
     The recursion's workspace (tens of megabytes for sixteen balls) is kept between calls
     of the same sizes, so an instance is not to be called from two threads at once."""
 
-    def __init__(self, path: Path, block: int, s_cols: np.ndarray) -> None:
+    def __init__(self, path: Path, block: int, s_cols: np.ndarray,
+                 threaded: bool = True) -> None:
         self.lib = ctypes.CDLL(str(path))
         fn = self.lib.fp_riccati
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I, _D]
+        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I, _D,
+                                                                         ctypes.c_int]
         self._fn = fn
         # a library of an earlier VERSION (the benchmark's --before) has no workspace
         # argument: it allocates its own and ignores the extra NULL one
@@ -70,6 +77,9 @@ class CompiledLq:
             self._work_size.restype = ctypes.c_long
             self._work_size.argtypes = [ctypes.c_int] * 6
         self._work = np.zeros(0)
+        # ``threaded = False``: one thread always (a library of an earlier VERSION, before
+        # 9, takes no thread count and ignores it)
+        self._threaded = threaded
         self.block = int(block)
         self.s_cols = np.ascontiguousarray(s_cols, dtype=np.int32)
 
@@ -82,6 +92,18 @@ class CompiledLq:
         return pb.S
 
     def __call__(self, pb: LqProblem) -> LqStep:
+        with second_core() as free:
+            return self._call(pb, free)
+
+    def threads_for(self, pb: LqProblem, free: bool | None = None) -> int:
+        """The threads a call on ``pb`` uses (see :data:`THREAD_MIN_WORK`); ``free``:
+        whether a second core is free (``None``: whether the process may run on two)."""
+        n_st, nf, na = pb.G.shape
+        big = n_st * nf * na >= THREAD_MIN_WORK
+        free = cores() >= 2 if free is None else free
+        return 2 if free and big and self._threaded else 1
+
+    def _call(self, pb: LqProblem, free: bool) -> LqStep:
         n_st, nx = pb.c.shape
         nf, na = pb.G.shape[1], pb.G.shape[2]
         fidx = np.ascontiguousarray(np.flatnonzero(pb.fixed), dtype=np.int32)
@@ -101,7 +123,7 @@ class CompiledLq:
         ret = self._fn(n_st, nx, nf, na, len(fidx), self.block, len(self.s_cols),
                        self.s_cols.ctypes.data_as(_I), *[ptr(a) for a in ins],
                        fidx.ctypes.data_as(_I), ptr(e), ptr(dx), ptr(dv), ptr(lam), ptr(nu),
-                       neg.ctypes.data_as(_I), work)
+                       neg.ctypes.data_as(_I), work, self.threads_for(pb, free))
         if ret == 4:
             raise MemoryError("the Riccati recursion could not allocate its workspace")
         if ret != 0:
