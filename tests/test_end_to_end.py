@@ -78,6 +78,21 @@ def test_checker_rejects_a_collision(swap_plan, two_ball_swap):
     assert "dynamics defect, position" in failed
 
 
+def test_checker_names_the_step_and_object_of_a_dynamics_defect(swap_plan, two_ball_swap):
+    """The held-force steps are checked for all knots of an object at once: the worst
+    defect is still found, with its object and step (a held force changed at one step
+    only moves that step's end), in position and in velocity."""
+    forces = swap_plan.forces.copy()
+    k = len(forces) // 3
+    forces[k, 1, 0] += 50 * np.abs(forces).max()
+    checks = {c.name: c for c in verify_plan(two_ball_swap, _with(swap_plan, forces=forces)
+                                             ).checks}
+    pos, vel = checks["dynamics defect, position"], checks["dynamics defect, velocity"]
+    assert not pos.ok and pos.detail.startswith(f"object 1, step {k} ")
+    assert not vel.ok and vel.detail.startswith(f"object 1, step {k} ")
+    assert not checks["force consistency"].ok
+
+
 def test_checker_rejects_commands_out_of_bounds_and_wrong_forces(swap_plan, two_ball_swap):
     cmd = swap_plan.commands.copy()
     cmd[3, 5] = 1.2

@@ -257,20 +257,31 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     # --- dynamics defect
     worst_p = worst_v = 0.0
     where_p = where_v = ""
-    model_forces = np.empty_like(u)
-    for k in range(n - 1):
-        for j, o in enumerate(s.objects):
-            model_forces[k, j] = field_force(j, pos[k, j], v[k])
-    for k in range(n - 1):
-        for j, o in enumerate(s.objects):
-            force_of = _force_law(plan.hold, u[k, j], field_force, j, v[k])
-            nxt = _step(x[k, j], force_of, h, plan.integrator, me[j])
-            ep = float(np.max(np.abs(nxt[0::2] - x[k + 1, j, 0::2])))
-            ev = float(np.max(np.abs(nxt[1::2] - x[k + 1, j, 1::2])))
-            if ep > worst_p:
-                worst_p, where_p = ep, f"object {j}, step {k} (t = {plan.times[k]:.2f} s)"
-            if ev > worst_v:
-                worst_v, where_v = ev, f"object {j}, step {k} (t = {plan.times[k]:.2f} s)"
+    model_forces = _model_forces(s, act, field_force, pos[:-1], v)
+    if plan.hold == "force":  # the force is held: every step of an object at once
+        for j in range(m):
+            held = u[:, j]
+            nxt = _step(x[:-1, j], lambda _state, f=held: f, h, plan.integrator, me[j])
+            ep_k = np.max(np.abs(nxt[:, 0::2] - x[1:, j, 0::2]), axis=1)
+            ev_k = np.max(np.abs(nxt[:, 1::2] - x[1:, j, 1::2]), axis=1)
+            kp, kv = int(np.argmax(ep_k)), int(np.argmax(ev_k))
+            if ep_k[kp] > worst_p:
+                worst_p = float(ep_k[kp])
+                where_p = f"object {j}, step {kp} (t = {plan.times[kp]:.2f} s)"
+            if ev_k[kv] > worst_v:
+                worst_v = float(ev_k[kv])
+                where_v = f"object {j}, step {kv} (t = {plan.times[kv]:.2f} s)"
+    else:
+        for k in range(n - 1):
+            for j in range(m):
+                force_of = _force_law(plan.hold, u[k, j], field_force, j, v[k])
+                nxt = _step(x[k, j], force_of, h, plan.integrator, me[j])
+                ep = float(np.max(np.abs(nxt[0::2] - x[k + 1, j, 0::2])))
+                ev = float(np.max(np.abs(nxt[1::2] - x[k + 1, j, 1::2])))
+                if ep > worst_p:
+                    worst_p, where_p = ep, f"object {j}, step {k} (t = {plan.times[k]:.2f} s)"
+                if ev > worst_v:
+                    worst_v, where_v = ev, f"object {j}, step {k} (t = {plan.times[k]:.2f} s)"
     checks.append(
         Check(
             "dynamics defect, position",
@@ -425,6 +436,24 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
         )
     )
     return Verdict(tuple(checks))
+
+
+def _model_forces(s: Scenario, act: np.ndarray, field_force: Any, pos: np.ndarray,
+                  cmd: np.ndarray) -> np.ndarray:
+    """The field's force ``(K, M, D)`` on every object at ``pos (K, M, D)`` under the
+    commands ``cmd (K, A)``: eq. (19) for every knot at once for the monopole field, else
+    ``field_force`` point by point."""
+    out = np.empty_like(pos)
+    if s.field.model == "monopole":
+        for j, o in enumerate(s.objects):
+            diff = act[None, :, :] - pos[:, j, None, :]  # (K, A, D)
+            r2 = np.einsum("kad,kad->ka", diff, diff) + o.b * o.b
+            out[:, j] = np.einsum("kad,ka->kd", diff, (o.c / r2**3) * cmd)
+        return out
+    for k in range(pos.shape[0]):
+        for j in range(pos.shape[1]):
+            out[k, j] = field_force(j, pos[k, j], cmd[k])
+    return out
 
 
 def _force_law(
