@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fieldplan import machine
 from fieldplan.notation import pair_indices
 from fieldplan.solvers import compiled
 from fieldplan.solvers import riccati_eval_c as rc
@@ -243,7 +244,7 @@ def test_derivatives_split_over_two_threads_are_the_same(lib_path: object, k: in
                                                          ) -> None:
     """The stages' second half on the helper thread: the same bits as one call, also
     into reused arrays."""
-    monkeypatch.setattr(compiled, "cores", lambda: 2)
+    monkeypatch.setattr(machine, "cores", lambda: 2)
     rng = np.random.default_rng(4)
     o = _problem(5, 2, True, True, k, rng)
     x, v, lam = _iterate(o, k, rng)
@@ -262,6 +263,6 @@ def test_derivatives_split_over_two_threads_are_the_same(lib_path: object, k: in
         for a, b in zip(one, ev.derivatives(x, v, lam), strict=True):
             np.testing.assert_array_equal(a, b)
     assert len(calls) == 2  # both calls were split
-    with compiled.second_core():  # another call holds the second core: not split
+    with machine.second_core():  # another call holds the second core: not split
         ev.derivatives(x, v, lam)
     assert len(calls) == 2

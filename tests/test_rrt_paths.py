@@ -254,3 +254,66 @@ def test_impossible_swap_times_out():
     with pytest.raises(RRTFailure, match="no exact collision-free path"):
         plan_joint_path(starts, starts[::-1], np.full(2, RADIUS), MARGIN, lo, hi, time_limit=0.2)
     assert time.perf_counter() - t0 < 2.0
+
+
+_WORKER_SCRIPT = r"""
+import os, signal, sys
+import numpy as np
+assert "scipy.interpolate" not in sys.modules
+from fieldplan import problems
+from fieldplan.initializers import spline_worker as W
+from fieldplan.initializers.rrt import RRTInitializer
+s = problems.swap_line(2)
+assert W.usable() is None, W.usable()
+assert W.start() and W.start()  # the second call finds it running
+proc = W._WORKER[0][0]
+os.kill(proc.pid, signal.SIGINT)  # a Ctrl-C reaches the whole group: the child ignores it
+rng = np.random.default_rng(0)
+w, u, t = rng.normal(size=(6, 2, 2)), np.linspace(0, 1, 6), np.linspace(0, 1, 50)
+there = W.fit(w, u, t, 0.01)
+assert "scipy.interpolate" not in sys.modules  # the fit ran in the child
+assert np.array_equal(there, W.fit_here(w, u, t, 0.01))
+W.stop()
+assert not proc.is_alive() and proc.exitcode == 0, proc.exitcode
+assert W.fit(w, u, t, 0.01) is None  # stopped: the caller fits itself
+# the rrt initializer: its own worker, the same positions as without one
+sys.modules.pop("scipy.interpolate")
+a = RRTInitializer().positions(s, 21, 3)
+assert not W._WORKER and "scipy.interpolate" not in sys.modules
+os.environ["FIELDPLAN_THREADS"] = "1"
+assert W.usable() == "one core"
+b = RRTInitializer().positions(s, 21, 3)
+assert "scipy.interpolate" in sys.modules and W.usable() is not None
+assert np.array_equal(a, b)
+print("ok")
+"""
+
+
+def test_spline_worker_fits_in_a_forked_child_and_ends_with_the_initializer():
+    """The SciPy worker of the rrt initializer, in a fresh process (it forks only a
+    process without SciPy and without other threads): its fits are this process's, bit
+    for bit; it ignores Ctrl-C, ends when stopped, and the initializer's positions are the
+    same with and without it."""
+    import os
+    import subprocess
+    import sys
+
+    if not hasattr(os, "fork"):
+        pytest.skip("no fork on this system")
+    env = dict(os.environ, FIELDPLAN_THREADS="2")
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the worker is not started")
+    out = subprocess.run([sys.executable, "-c", _WORKER_SCRIPT], capture_output=True,
+                         text=True, env=env, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_spline_worker_is_not_started_beside_other_threads(monkeypatch):
+    import threading
+
+    from fieldplan.initializers import spline_worker
+
+    monkeypatch.delitem(__import__("sys").modules, "scipy.interpolate", raising=False)
+    monkeypatch.setattr(threading, "active_count", lambda: 2)
+    assert spline_worker.usable() == "this process runs other threads"
+    assert spline_worker.start() is False and not spline_worker._WORKER

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..notation import pair_indices
 from ..scenario import Scenario
-from . import LinearInitializer
+from . import LinearInitializer, spline_worker
 from .rrt_paths import JointPath, RRTFailure, plan_joint_path
 from .splines import sample_path
 
@@ -275,15 +275,19 @@ class RRTInitializer:
             logger.info("rrt initializer: %s; starting from straight lines", why)
             self.label = f"linear: {why}"
             return LinearInitializer().positions(scenario, n_knots, seed)
+        spline_worker.start()  # imports SciPy's splines on the other core while we plan
         try:
-            path = self.best_path(scenario, seed)
-        except RRTFailure as exc:
-            if not self.fallback:
-                raise
-            why = "the joint rrt found no path"
-            return self._prioritized(scenario, n_knots, seed, why, str(exc))
-        self.label = "rrt"
-        pos = sample_path(path, n_knots)
+            try:
+                path = self.best_path(scenario, seed)
+            except RRTFailure as exc:
+                if not self.fallback:
+                    raise
+                why = "the joint rrt found no path"
+                return self._prioritized(scenario, n_knots, seed, why, str(exc))
+            self.label = "rrt"
+            pos = sample_path(path, n_knots)
+        finally:
+            spline_worker.stop()
         if self.straighten:
             pos = straighten_paths(scenario, pos)
         return pos

@@ -11,6 +11,7 @@ import logging
 
 import numpy as np
 
+from . import spline_worker
 from .rrt_paths import JointPath, _Geometry
 
 logger = logging.getLogger(__name__)
@@ -21,23 +22,17 @@ def _smoothed(waypoints: np.ndarray, u: np.ndarray, s: np.ndarray, sigma: float)
 
     ``waypoints (K, M, D)`` at the parameters ``u``; ``sigma`` is the target RMS deviation
     per object and waypoint (``0``: an interpolating spline). The end points are pinned by
-    adding an affine correction that vanishes at the opposite end.
+    adding an affine correction that vanishes at the opposite end
+    (:func:`~fieldplan.initializers.spline_worker.fit_here`), in the forked worker that
+    imported SciPy while the RRT planned where it runs, else here.
 
     Raises
     ------
     ValueError
         When SciPy cannot fit the spline.
     """
-    from scipy.interpolate import make_splprep  # here: a slow import (SciPy), needed only now
-
-    k_pts, m, d = waypoints.shape
-    flat = waypoints.reshape(k_pts, m * d)
-    k = 3 if k_pts >= 4 else 1
-    spl, _ = make_splprep(list(flat.T), u=u, k=k, s=k_pts * m * sigma**2)
-    ends = np.asarray(spl(np.array([0.0, 1.0]))).T
-    values = np.asarray(spl(s)).T
-    values = values + (1.0 - s)[:, None] * (flat[0] - ends[0]) + s[:, None] * (flat[-1] - ends[1])
-    return values.reshape(len(s), m, d)
+    there = spline_worker.fit(waypoints, u, s, sigma)
+    return there if there is not None else spline_worker.fit_here(waypoints, u, s, sigma)
 
 
 def _polyline(waypoints: np.ndarray, u: np.ndarray, s: np.ndarray) -> np.ndarray:

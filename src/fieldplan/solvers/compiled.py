@@ -16,7 +16,6 @@ accepted iterate) with a count of them, so progress can be shown from another th
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import functools
 import hashlib
@@ -25,9 +24,8 @@ import platform
 import shutil
 import subprocess
 import tempfile
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
@@ -227,37 +225,6 @@ def compiled_source(key: str, source: str) -> Path:
                       "the FATROP kernels").path
 
 
-def cores() -> int:
-    """The cores this process may run on (``$FIELDPLAN_THREADS = 1``: one, so that the
-    compiled parts use one thread)."""
-    if os.environ.get("FIELDPLAN_THREADS", "").strip() == "1":
-        return 1
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # not on Linux
-        return os.cpu_count() or 1
-
-
-#: Calls that may take a second thread, running now in this process, under its lock.
-_running = [0]
-_running_lock = threading.Lock()
-
-
-@contextlib.contextmanager
-def second_core() -> Iterator[bool]:
-    """``with second_core() as free:`` whether the call inside may take a second thread:
-    the process may run on two cores and no other such call runs in it at the time (e.g.
-    the second start of :mod:`fieldplan.starts`, which takes the second core)."""
-    with _running_lock:
-        _running[0] += 1
-        alone = _running[0] == 1
-    try:
-        yield alone and cores() >= 2
-    finally:
-        with _running_lock:
-            _running[0] -= 1
-
-
 @functools.lru_cache(maxsize=1)
 def cpu_tag() -> str:
     """A short key of this CPU (its model and instruction-set flags), for code compiled
@@ -345,8 +312,7 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 __all__ = [
-    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_c", "cores",
-    "cpu_tag", "second_core",
+    "CompiledLibrary", "build_cached", "cache_dir", "cached_library", "compiled_c", "cpu_tag",
     "compiled_library",
     "compiled_source", "shape_key", "slot_copy", "which_compiler",
 ]

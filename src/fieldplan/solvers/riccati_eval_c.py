@@ -25,6 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..machine import second_core
 from . import compiled as _compiled
 from . import riccati_ocp as ocp
 
@@ -38,7 +39,7 @@ FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 
 #: :meth:`CompiledStage.derivatives` computes the second half of the stages on a second
 #: thread (the library keeps no state, and ctypes lets go of the interpreter during the
-#: call) where :func:`~fieldplan.solvers.compiled.second_core` finds one free and there
+#: call) where :func:`~fieldplan.machine.second_core` finds one free and there
 #: are at least this many ``K nx A`` (eight balls: 409 600; one ball: 25 600, where the
 #: hand-over costs about what it saves). The same results either way.
 SPLIT_MIN_WORK = 200_000
@@ -533,7 +534,7 @@ class CompiledStage:
         if k * nx * a < SPLIT_MIN_WORK or k < 2:
             stages(0, k)
             return phi, jac, g, s, q
-        with _compiled.second_core() as free:
+        with second_core() as free:
             if not free:
                 stages(0, k)
             else:

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import CompiledLibrary, compiled_c, cores, second_core, shape_key
+from ..machine import cores, second_core
+from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
@@ -24,7 +25,7 @@ VERSION = 9
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-pthread", "-fPIC", "-shared")
 #: A call prepares the stages' parts that do not depend on the cost-to-go on a second
-#: thread (VERSION 9) where :func:`~fieldplan.solvers.compiled.second_core` finds one free
+#: thread (VERSION 9) where :func:`~fieldplan.machine.second_core` finds one free
 #: and the problem has at least this many ``K nf na`` (eight balls: 204 800; one ball:
 #: 12 800, where starting a thread costs about what it saves). The same bits either way.
 THREAD_MIN_WORK = 50_000
