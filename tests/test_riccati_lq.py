@@ -302,7 +302,7 @@ def test_second_thread_gives_the_same_bits_and_the_same_refusals(tmp_path, monke
     one-thread answer bit for bit, and every refusal the same: indefinite stages (the
     backward pass stops while the helper still runs), a singular ``G R^-1 G^T`` that the
     jitter repairs, and a zero force map at one stage (the helper fails, the pass stops
-    there)."""
+    there), with and without held final states."""
     from dataclasses import replace
 
     from fieldplan.solvers import riccati_lq_c
@@ -321,9 +321,15 @@ def test_second_thread_gives_the_same_bits_and_the_same_refusals(tmp_path, monke
     G = same_place.G.copy()
     G[:, 2:4] = G[:, 0:2]
     problems.append(replace(same_place, G=G))
-    G = same_place.G.copy()
-    G[7] = 0.0
-    problems.append(replace(same_place, G=G))
+    for stage in (7, 6):
+        G = same_place.G.copy()
+        G[stage] = 0.0
+        problems.append(replace(same_place, G=G))
+    free = _block_problem(np.random.default_rng(5), n_fixed=0)  # no terminal rows
+    problems.append(free)
+    G = free.G.copy()
+    G[4] = 0.0
+    problems.append(replace(free, G=G))
     assert one.threads_for(problems[0]) == 1
     if two.threads_for(problems[0]) != 2:
         pytest.skip("this process may run on one core only: no second thread")

@@ -38,6 +38,11 @@
 
 /* relative jitter of a singular G R^-1 G^T (riccati_lq.py: JITTER) */
 #define JITTER 1e-10
+/* A wait spins this many times, then yields the core at every turn: where the other
+   thread shares this core (the machine busy with other work), a long spin would keep it
+   from running (8 balls, the other core busy: 7.0 ms a call against 6.4 on one thread;
+   with 4096 spins 17 ms) */
+#define SPINS 128
 #define IDX(i, j, ld) ((size_t)(i) * (size_t)(ld) + (size_t)(j))
 
 /* four doubles (GCC and Clang vector extension; loads and stores need no alignment) */
@@ -543,7 +548,7 @@ static void *prep_all(void *arg) {
 /* wait until stage k is prepared (a short spin, then yielding the core); 0 or 3 */
 static int prep_wait(Prep *p, int k) {
   for (long spins = 0; atomic_load_explicit(&p->ready, memory_order_acquire) > k; spins++) {
-    if (spins > 4096) sched_yield();
+    if (spins > SPINS) sched_yield();
 #if defined(__x86_64__) || defined(__i386__)
     else __builtin_ia32_pause();
 #endif

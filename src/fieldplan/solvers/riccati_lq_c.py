@@ -25,9 +25,12 @@ VERSION = 9
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-pthread", "-fPIC", "-shared")
 #: A call prepares the stages' parts that do not depend on the cost-to-go on a second
-#: thread (VERSION 9) where :func:`~fieldplan.machine.second_core` finds one free
-#: and the problem has at least this many ``K nf na`` (eight balls: 204 800; one ball:
-#: 12 800, where starting a thread costs about what it saves). The same bits either way.
+#: thread (VERSION 9) where :func:`~fieldplan.machine.second_core` finds one free and the
+#: problem has at least this many ``K nf na`` (eight balls: 204 800; one ball: 12 800,
+#: where starting a thread costs about what it saves). The same bits either way. Giving
+#: the helper the terminal rows as well, behind the pass, and every other stage's
+#: preparation was measured and not kept: 4.2 against 4.5 ms a call on eight balls, but
+#: 44-47 against 42-45 ms on sixteen and 499 against 459 ms on thirty-two.
 THREAD_MIN_WORK = 50_000
 SOURCE = Path(__file__).with_name("riccati_lq_c.c")
 
