@@ -194,6 +194,7 @@ def solve_riccati(
     if info:
         extra["inertia_corrections"] = int(sum(d > 0 for d in info.get("delta_w", [])))
         extra["second_order_corrections"] = int(info.get("soc", 0))
+        extra["newton_solves"] = int(info.get("lq_calls", 0))  # tries included
     z = _join(res.x, res.v)[inverse]
     if status == "Solve_Succeeded":
         extra["_duals"] = {"method": "riccati", "lam": res.lam, "y": res.y,

@@ -255,6 +255,7 @@ def solve_ipm(
     zxl, zxu = start_z("zxl", gxl, bx.has_lo), start_z("zxu", gxu, bx.has_hi)
     zvl, zvu = start_z("zvl", gvl, bv.has_lo), start_z("zvu", gvu, bv.has_hi)
     delta_last = 0.0
+    phi_kept: tuple[float, float] | None = None  # (mu, phi) of the accepted trial point
     filt: _Filter | None = None
 
     def constraint_parts(pt: _Point) -> tuple[np.ndarray, np.ndarray]:
@@ -426,7 +427,8 @@ def solve_ipm(
         # filter line search
         tls = time.perf_counter()
         cur = _Point(x, v, s)
-        phi = phi_of(cur, mu)
+        # the barrier objective here is the accepted trial's, where mu has not changed
+        phi = phi_kept[1] if phi_kept is not None and phi_kept[0] == mu else phi_of(cur, mu)
         grad_phi = (float(np.sum(np.where(bx.has_lo, -mu / gxl, 0.0) * dxr)
                           + np.sum(np.where(bx.has_hi, mu / gxu, 0.0) * dxr))
                     + float(np.sum(r * dv)) - float(np.sum(mu / s * ds)))
@@ -463,6 +465,7 @@ def solve_ipm(
             filt.augment(theta, phi)
         info["alpha"].append(alpha)
         x, v, s = trial.x, trial.v, trial.s
+        phi_kept = (mu, ph_t)
         lam = lam + alpha * (step.lam - lam)
         y = y + alpha * dy
         zs = zs + a_z * dzs
