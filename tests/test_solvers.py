@@ -256,3 +256,7 @@ def test_info_lists_the_solvers_and_the_cache(tmp_path):
     for word in ("casadi", "ipopt", "fatrop", "blasfeo", "blasfeo in use", "compile cache"):
         assert any(line.startswith(word) for line in out.stdout.splitlines()), word
     assert str(tmp_path) in out.stdout
+    one = subprocess.run([sys.executable, "-m", "fieldplan", "info"],
+                         env={**env, "FIELDPLAN_THREADS": "1"}, capture_output=True, text=True)
+    assert any(line.startswith("cores") and "1: everything on one" in line
+               for line in one.stdout.splitlines()), one.stdout

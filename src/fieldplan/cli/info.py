@@ -59,8 +59,15 @@ def solver_info() -> list[tuple[str, str]]:
 
     cc = which_compiler("CC", "cc", "gcc")
     rows.append(("riccati", "our interior-point method; its recursion and stage evaluation "
-                 + (f"compiled with {cc} (once for every shape)" if cc else
+                 + (f"compiled with {cc} (once for every shape and CPU)" if cc else
                     "in numpy (no C compiler)")))
+    from ..machine import cores
+
+    n = cores()
+    rows.append(("cores", f"{n}: " + (
+        "the riccati method takes a second thread, and the rrt start imports SciPy in a "
+        "second process (FIELDPLAN_THREADS=1: one)" if n >= 2 else
+        "everything on one (FIELDPLAN_THREADS=1 or one core)")))
     folder = cache_dir()
     libs = sorted(folder.glob("fatrop_*.so")) if folder.exists() else []
     direct = sorted(folder.glob("direct_*.so")) if folder.exists() else []
