@@ -97,10 +97,11 @@ class Verdict:
 
 
 def _gains(actuators: np.ndarray, pos: np.ndarray, c: float, b: float) -> np.ndarray:
-    """Monopole gains (eq. 19), ``(A, D)``: attractive, exponent 3."""
-    diff = actuators - pos[None, :]
-    r2 = np.einsum("ad,ad->a", diff, diff) + b * b
-    return diff * (c / r2**3)[:, None]
+    """Monopole gains (eq. 19), ``(..., A, D)`` at positions ``(..., D)``: attractive,
+    exponent 3."""
+    diff = actuators - pos[..., None, :]
+    r2 = np.einsum("...ad,...ad->...a", diff, diff) + b * b
+    return diff * (c / r2**3)[..., None]
 
 
 @dataclass(frozen=True)
@@ -260,8 +261,8 @@ def verify_plan(scenario: Scenario, plan: Plan) -> Verdict:
     model_forces = _model_forces(s, act, field_force, pos[:-1], v)
     if plan.hold == "force":  # the force is held: every step of an object at once
         for j in range(m):
-            held = u[:, j]
-            nxt = _step(x[:-1, j], lambda _state, f=held: f, h, plan.integrator, me[j])
+            force_of = _force_law(plan.hold, u[:, j], field_force, j, v)
+            nxt = _step(x[:-1, j], force_of, h, plan.integrator, me[j])
             ep_k = np.max(np.abs(nxt[:, 0::2] - x[1:, j, 0::2]), axis=1)
             ev_k = np.max(np.abs(nxt[:, 1::2] - x[1:, j, 1::2]), axis=1)
             kp, kv = int(np.argmax(ep_k)), int(np.argmax(ev_k))
@@ -446,9 +447,7 @@ def _model_forces(s: Scenario, act: np.ndarray, field_force: Any, pos: np.ndarra
     out = np.empty_like(pos)
     if s.field.model == "monopole":
         for j, o in enumerate(s.objects):
-            diff = act[None, :, :] - pos[:, j, None, :]  # (K, A, D)
-            r2 = np.einsum("kad,kad->ka", diff, diff) + o.b * o.b
-            out[:, j] = np.einsum("kad,ka->kd", diff, (o.c / r2**3) * cmd)
+            out[:, j] = np.einsum("kad,ka->kd", _gains(act, pos[:, j], o.c, o.b), cmd)
         return out
     for k in range(pos.shape[0]):
         for j in range(pos.shape[1]):
