@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .riccati_ocp import full_curvature
+
 #: Relative jitter added to a singular ``G R^-1 G^T`` (objects at one place).
 JITTER = 1e-10
 
@@ -103,8 +105,7 @@ def solve_lq(pb: LqProblem) -> LqStep:
     n_st, nx = pb.c.shape
     nf = pb.gam.shape[1]
     fixed = np.flatnonzero(pb.fixed)
-    s_all = np.zeros((n_st, pb.R.shape[1], nx))  # S in every state column
-    s_all[:, :, 0::2] = pb.S.transpose(0, 2, 1)
+    s_all = full_curvature(pb.S)  # S in every state column
     gam = pb.gam
     eye = np.eye(nf)
     # the held terminal components' curvature does not matter (their step is e): it is
