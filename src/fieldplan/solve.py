@@ -15,7 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .initializers import InitialGuess, get_initializer, states_from_positions
+from .initializers import InitialGuess, get_initializer, spline_worker, states_from_positions
 from .model import Model, build_model
 from .plan import Plan, SolverStats, Status
 from .progress import Progress, ProgressPrinter
@@ -47,7 +47,10 @@ def make_guess(
     seed = scenario.plan.seed if seed is None else seed
     n = scenario.plan.n_knots
     initializer = get_initializer(name)
-    positions = initializer.positions(scenario, n, seed)
+    try:
+        positions = initializer.positions(scenario, n, seed)
+    finally:
+        spline_worker.stop()  # one the command line started early, whether it was used
     p = scenario.plan
     horizon = p.horizon if p.horizon is not None else 0.5 * float(p.max_horizon or 1.0)
     states = states_from_positions(positions, horizon)

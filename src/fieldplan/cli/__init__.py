@@ -112,7 +112,15 @@ def build_parser(command: str | None = None, *, every: bool = True) -> argparse.
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns (and, as a script, exits with) the exit code."""
     words = sys.argv[1:] if argv is None else argv
-    parser = build_parser(_command_of(words), every=False)
+    command = _command_of(words)
+    if command == "plan" and not any(w == "--warm" or w.startswith("--warm=") for w in words):
+        # the rrt start fits SciPy's splines: its worker imports SciPy on the other core
+        # from here on, while this process loads the rest (the plan's initial guess ends
+        # it, needed or not; see fieldplan.initializers.spline_worker)
+        from ..initializers import spline_worker
+
+        spline_worker.start()
+    parser = build_parser(command, every=False)
     args = parser.parse_args(words)
     try:
         code = int(args.func(args))
