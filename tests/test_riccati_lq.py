@@ -348,3 +348,66 @@ def test_second_thread_gives_the_same_bits_and_the_same_refusals(tmp_path, monke
             assert np.array_equal(getattr(ref, name), getattr(got, name)), name
         seen.add("solved")
     assert {"solved", "definite", "Psi"} <= seen, seen
+
+
+def test_held_final_state_is_taken_up_by_the_last_two_stages(tmp_path, monkeypatch) -> None:
+    """The whole final state held, ``Gam`` pairing positions with velocities: the compiled
+    recursion's own way (VERSION 10; the last two stages hold their forces, no ``Psi``)
+    agrees with the dense KKT solve, refuses exactly the systems whose KKT matrix has the
+    wrong inertia (at the first stage whose ``Z`` is not positive definite, and says so),
+    and the general recursion runs where the last stages cannot reach the final state."""
+    from dataclasses import replace
+
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
+    lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
+    outcomes = set()
+    for seed in range(24):
+        rng = np.random.default_rng(300 + seed)
+        pb = _block_problem(rng, n_fixed=8)
+        shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
+        pb = replace(pb, Q=pb.Q - shift)
+        if not _kkt_inertia_is_right(pb):
+            with pytest.raises(InertiaError, match="final state held"):
+                lq(pb)
+            outcomes.add("refused")
+            continue
+        got = lq(pb)
+        dx, dv, lam, nu = _dense(pb)
+        for name, want in (("dx", dx), ("dv", dv), ("lam", lam), ("nu", nu)):
+            assert np.abs(getattr(got, name) - want).max() < 1e-8 * (1 + np.abs(want).max()), name
+        assert np.abs(got.dx[-1] - pb.e).max() < 1e-12  # held exactly, not through Psi
+        outcomes.add("solved")
+    assert outcomes == {"refused", "solved"}
+    # the last stage's forces cannot be held (a zero force map): the general recursion
+    # solves it, as the dense KKT solve does, through the stages before
+    pb = _block_problem(np.random.default_rng(3), n_fixed=8)
+    G = pb.G.copy()
+    G[-1] = 0.0
+    G[-1, :, 0] = 1e-3
+    pb = replace(pb, G=G)
+    dx, dv, _, _ = _dense(pb)
+    got = lq(pb)
+    assert np.abs(got.dx - dx).max() < 1e-6 * (1 + np.abs(dx).max())
+    # a force the last stage reaches only weakly (G R^-1 G^T ill-conditioned: objects in
+    # a corner): the general recursion, which refuses through Psi, and solves as the dense
+    seen = set()
+    for seed in range(24):
+        rng = np.random.default_rng(300 + seed)
+        pb = _block_problem(rng, n_fixed=8)
+        shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
+        G = pb.G.copy()
+        G[-1, 0] *= 1e-3
+        pb = replace(pb, Q=pb.Q - shift, G=G)
+        if not _kkt_inertia_is_right(pb):
+            with pytest.raises(InertiaError, match="in Psi"):
+                lq(pb)
+            seen.add("refused")
+            continue
+        dx, dv, lam, nu = _dense(pb)
+        got = lq(pb)
+        for name, want in (("dx", dx), ("dv", dv), ("lam", lam), ("nu", nu)):
+            assert np.abs(getattr(got, name) - want).max() < 1e-7 * (1 + np.abs(want).max()), name
+        seen.add("solved")
+    assert seen == {"refused", "solved"}

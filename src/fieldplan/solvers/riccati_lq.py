@@ -29,6 +29,16 @@ stage. The system has the inertia an interior-point method needs (Hessian positi
 on the constraints' null space) exactly when ``Psi`` has as many negative eigenvalues as
 all stages' ``Z`` together (Haynsworth's inertia additivity): the stage Hessians may be
 indefinite in directions the terminal rows exclude.
+
+The compiled recursion (:mod:`fieldplan.solvers.riccati_lq_c`) takes another way where the
+whole terminal state is held and ``Gam`` pairs each position with its velocity (the held
+force: every scenario with point goals): the last two stages take the terminal rows up,
+their forces held by them, and the stages before see the cost-to-go of the held end, so
+there is no ``Pi``, ``Psi`` or ``nu`` in the recursion, and the inertia is right exactly
+when every other stage's ``Z`` is positive definite (where the last stages reach the
+forces only through an ill-conditioned ``G R^-1 G^T``, it runs the general recursion as
+well). This module keeps the general recursion: the tests check one against the other
+and both against a dense KKT solve.
 """
 
 from __future__ import annotations

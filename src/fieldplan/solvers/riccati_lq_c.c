@@ -23,6 +23,20 @@
  * and Xi = L^-T (I - Z^-1) L^-1 is applied, never formed.  The first term lives on the ns
  * position columns only.  Symmetric products are computed in their lower triangle.
  *
+ * Where the whole terminal state is held (nfx == nx) and Gam pairs the states (nx = 2 nf,
+ * each column's two nonzeros in rows of no other column: a position and its velocity), the
+ * last two stages take the terminal rows up instead, and there are no Pi, Psi or nu in the
+ * recursion (a fifth to a quarter of its work).  Stage K-1's forces are held by the Gam-part
+ * of dx_K = e, G dv = Phi1 dx + phi1; the rest of it, C1 dx_{K-1} = d1 (C1 = N A_{K-1}, N
+ * Gam = 0), holds stage K-2's forces through C1 Gam (nf x nf, LU).  A stage whose forces
+ * are held has the commands' step of least R-norm (held_stage), so its Hessian on the
+ * constraints' null space is R: the inertia is right exactly when every other stage's Z is
+ * positive definite, which the backward pass sees at the first stage that is not (the
+ * general recursion learns it only from Psi, at the end).  The last knots' multipliers come
+ * from the states' stationarity through A^-T, not through the held forces' multipliers.
+ * Where G R^-1 G^T of the last two stages is ill-conditioned (well_posed), C1 Gam singular
+ * or A_{K-1}, A_{K-2} singular, the general recursion runs.
+ *
  * About half of a stage's work does not depend on the cost-to-go: R^-1, Y = G R^-1 G^T, L,
  * L^-1, Xt = L^-1 X, S^T R^-1 S - Xt^T Xt and their vectors (prep_stage). With threads = 2
  * a second thread prepares them, stage K-1 first, ahead of the backward pass, which waits
@@ -556,6 +570,180 @@ static int prep_wait(Prep *p, int k) {
   return atomic_load_explicit(&p->failed, memory_order_relaxed) == k ? 3 : 0;
 }
 
+/* ---- the terminal state held whole (see the top): the last two stages take it up ---- */
+
+/* LU factorization with partial pivoting of an n x n matrix in place; piv: n ints.
+   Returns 1 where a pivot is below 1e-12 of the largest entry (numerically singular). */
+static int lu(int n, double *a, int *piv) {
+  double amax = 0.0;
+  for (size_t i = 0; i < (size_t)n * n; i++) amax = fabs(a[i]) > amax ? fabs(a[i]) : amax;
+  for (int j = 0; j < n; j++) {
+    int p = j;
+    for (int i = j + 1; i < n; i++)
+      if (fabs(a[IDX(i, j, n)]) > fabs(a[IDX(p, j, n)])) p = i;
+    piv[j] = p;
+    if (!(fabs(a[IDX(p, j, n)]) > 1e-12 * amax)) return 1;
+    if (p != j)
+      for (int l = 0; l < n; l++) {
+        double x = a[IDX(j, l, n)];
+        a[IDX(j, l, n)] = a[IDX(p, l, n)];
+        a[IDX(p, l, n)] = x;
+      }
+    double di = 1.0 / a[IDX(j, j, n)];
+    for (int i = j + 1; i < n; i++) {
+      double m = a[IDX(i, j, n)] *= di;
+      for (int l = j + 1; l < n; l++) a[IDX(i, l, n)] -= m * a[IDX(j, l, n)];
+    }
+  }
+  return 0;
+}
+
+/* B (n x m) = M^-1 B for M = P^T L U from lu() */
+static void lu_solve(int n, int m, const double *a, const int *piv, double *B) {
+  for (int j = 0; j < n; j++)
+    if (piv[j] != j)
+      for (int l = 0; l < m; l++) {
+        double x = B[IDX(j, l, m)];
+        B[IDX(j, l, m)] = B[IDX(piv[j], l, m)];
+        B[IDX(piv[j], l, m)] = x;
+      }
+  for (int i = 0; i < n; i++)
+    for (int j = 0; j < i; j++) {
+      double f = a[IDX(i, j, n)];
+      for (int l = 0; l < m; l++) B[IDX(i, l, m)] -= f * B[IDX(j, l, m)];
+    }
+  for (int i = n - 1; i >= 0; i--) {
+    for (int j = i + 1; j < n; j++) {
+      double f = a[IDX(i, j, n)];
+      for (int l = 0; l < m; l++) B[IDX(i, l, m)] -= f * B[IDX(j, l, m)];
+    }
+    double di = 1.0 / a[IDX(i, i, n)];
+    for (int l = 0; l < m; l++) B[IDX(i, l, m)] *= di;
+  }
+}
+
+/* y = A^-T y for a block-diagonal A (nx x nx, blocks of bs <= 16), block by block by
+   Gaussian elimination with partial pivoting.  Returns 1 where a block is numerically
+   singular (a pivot below 1e-12 of the block's largest entry; y is then unspecified). */
+static int block_solve_t(int nx, int bs, const double *A, double *y) {
+  double m[16 * 16], b[16];
+  if (bs > 16 || nx % bs) return 1;
+  for (int b0 = 0; b0 < nx; b0 += bs) {
+    double amax = 0.0;
+    for (int i = 0; i < bs; i++) {
+      b[i] = y[b0 + i];
+      for (int j = 0; j < bs; j++) {
+        double v = A[IDX(b0 + j, b0 + i, nx)]; /* the block's transpose */
+        m[i * bs + j] = v;
+        amax = fabs(v) > amax ? fabs(v) : amax;
+      }
+    }
+    for (int j = 0; j < bs; j++) {
+      int p = j;
+      for (int i = j + 1; i < bs; i++)
+        if (fabs(m[i * bs + j]) > fabs(m[p * bs + j])) p = i;
+      if (!(fabs(m[p * bs + j]) > 1e-12 * amax)) return 1;
+      if (p != j) {
+        for (int l = 0; l < bs; l++) {
+          double x = m[j * bs + l];
+          m[j * bs + l] = m[p * bs + l];
+          m[p * bs + l] = x;
+        }
+        double x = b[j];
+        b[j] = b[p];
+        b[p] = x;
+      }
+      for (int i = j + 1; i < bs; i++) {
+        double f = m[i * bs + j] / m[j * bs + j];
+        for (int l = j + 1; l < bs; l++) m[i * bs + l] -= f * m[j * bs + l];
+        b[i] -= f * b[j];
+      }
+    }
+    for (int i = bs - 1; i >= 0; i--) {
+      double sum = b[i];
+      for (int j = i + 1; j < bs; j++) sum -= m[i * bs + j] * b[j];
+      b[i] = sum / m[i * bs + i];
+    }
+    memcpy(y + b0, b, sizeof(double) * (size_t)bs);
+  }
+  return 0;
+}
+
+/* whether L (L L^T = Y) is far from singular: squared diagonal ratio above 1e-4.  The
+   forces held at a stage must be reachable, and well: the held stages' cost-to-go goes
+   through L^-1, and the multipliers of the knots before with it.  Where objects sit in
+   corners of the platform the ratio is 1e-8 (G R^-1 G^T's condition about 6e10), and the
+   multipliers' error, 1e-7 of their size, kept the dual infeasibility above the tolerance
+   until the line search failed; on the main job and other scenarios it is above 1e-2. */
+static int well_posed(int nf, const double *L) {
+  double dmin = INFINITY, dmax = 0.0;
+  for (int f = 0; f < nf; f++) {
+    double d = L[IDX(f, f, nf)] * L[IDX(f, f, nf)];
+    dmin = d < dmin ? d : dmin;
+    dmax = d > dmax ? d : dmax;
+  }
+  return dmin > 1e-4 * dmax;
+}
+
+/* The cost-to-go of a stage whose forces are held: G dv = Phi dx + phi0 (Phi nf x nx).
+   The commands' step is then the least R-norm one, dv = R^-1 (G^T mu - w) with w = S dx + r
+   and mu = Y^-1 (Phi dx + phi0 + G R^-1 w), for every dx, and
+     P_k = Q_k - S^T R^-1 S + Ot^T Ot,  Ot = L^-1 Phi + Xt,
+     p_k = q_k - S^T R^-1 r + Ot^T (L^-1 phi0 + gf),
+   with S^T R^-1 S = Hs + Xt^T Xt and S^T R^-1 r = gs + Xt^T gf on the position columns
+   (prep_stage's parts).  Pk full (mirrored), pk.  Ot: nf x nx; XX: ns x ns; vf: nf. */
+static void held_stage(int nx, int nf, int ns, const int *scol, const double *Qk,
+                       const double *qk, const double *Phi, const double *phi0,
+                       const double *Li, const double *Xt, const double *Hs,
+                       const double *gf, const double *gs, double *Ot, double *XX,
+                       double *vf, double *Pk, double *pk) {
+  gemm(nf, nx, nf, 1.0, Li, nf, 1, Phi, nx, 0.0, Ot, nx, OP_A_LOWER);
+  for (int f = 0; f < nf; f++)
+    for (int j = 0; j < ns; j++) Ot[IDX(f, scol[j], nx)] += Xt[IDX(f, j, ns)];
+  gemm(nx, nx, nf, 1.0, Ot, 1, nx, Ot, nx, 0.0, Pk, nx, C_LOWER);
+  for (int i = 0; i < nx; i++)
+    for (int j = 0; j <= i; j++)
+      Pk[IDX(i, j, nx)] += 0.5 * (Qk[IDX(i, j, nx)] + Qk[IDX(j, i, nx)]);
+  gemm(ns, ns, nf, 1.0, Xt, 1, ns, Xt, ns, 0.0, XX, ns, C_LOWER);
+  for (int i = 0; i < ns; i++)
+    for (int j = 0; j <= i; j++) {
+      int a = scol[i], b = scol[j];
+      if (a < b) { int x = a; a = b; b = x; }
+      Pk[IDX(a, b, nx)] -= Hs[IDX(i, j, ns)] + XX[IDX(i, j, ns)];
+    }
+  mirror(nx, Pk, nx);
+  trmv(nf, Li, nf, 1, 1, phi0, vf); /* L^-1 phi0 */
+  for (int f = 0; f < nf; f++) vf[f] += gf[f];
+  gemv_t(nf, nx, Ot, nx, vf, 0.0, pk);
+  for (int i = 0; i < nx; i++) pk[i] += qk[i];
+  for (int j = 0; j < ns; j++) {
+    double s = gs[j];
+    for (int f = 0; f < nf; f++) s += Xt[IDX(f, j, ns)] * gf[f];
+    pk[scol[j]] -= s;
+  }
+}
+
+/* The step of a held stage from dx (see held_stage): dv (na) and mu (nf) of G dv = Phi dx
+   + phi0; va: na, vf: nf of scratch. */
+static void held_step(int nx, int nf, int na, int ns, const int *scol, const double *ScTk,
+                      const double *rk, const double *Gk, const double *rinv,
+                      const double *Li, const double *Phi, const double *phi0,
+                      const double *dxk, double *va, double *vf, double *mu, double *dv) {
+  memcpy(va, rk, sizeof(double) * (size_t)na); /* w = r + S dx */
+  for (int j = 0; j < ns; j++) {
+    double x = dxk[scol[j]];
+    const double *sj = ScTk + IDX(j, 0, na);
+    for (int a = 0; a < na; a++) va[a] += sj[a] * x;
+  }
+  for (int a = 0; a < na; a++) dv[a] = rinv[a] * va[a]; /* R^-1 w, for a moment */
+  for (int f = 0; f < nf; f++)
+    mu[f] = phi0[f] + dot(nx, Phi + IDX(f, 0, nx), dxk) + dot(na, Gk + IDX(f, 0, na), dv);
+  trmv(nf, Li, nf, 1, 1, mu, vf);  /* L^-1 (...) */
+  trmv(nf, Li, 1, nf, 2, vf, mu);  /* mu = L^-T L^-1 (...) */
+  gemv_t(nf, na, Gk, na, mu, 0.0, dv);
+  for (int a = 0; a < na; a++) dv[a] = rinv[a] * (dv[a] - va[a]);
+}
+
 /* doubles of workspace fp_riccati needs */
 static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
@@ -566,7 +754,9 @@ static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t tmp_n = 3 * nxx + 6 * nfn + 10 * nff + 2 * (size_t)nf * na + 2 * nas + 2 * nfs
                  + (size_t)ns * ns + 4 * nfp + 6 * (size_t)nfx * nfx + 8 * (size_t)(nx + na + nf)
                  + 2 * (size_t)ns + 2 * (size_t)nfx + 2 * (size_t)(nx + na) + nf + 64
-                 + (size_t)na + 2 * (size_t)nf; /* prep_stage's own scratch vectors */
+                 + (size_t)na + 2 * (size_t)nf  /* prep_stage's own scratch vectors */
+                 + 4 * nfn + nff + 2 * nxx + (size_t)ns * ns + 8 * (size_t)nf + 2 * (size_t)nx
+                 + (size_t)nf; /* the held terminal state's (fp_riccati: held) */
   return per_knot * (size_t)(K + 1) + per_stage * (size_t)K + tmp_n;
 }
 
@@ -578,7 +768,8 @@ long fp_riccati_work(int K, int nx, int nf, int na, int nfx, int ns) {
 
 /* Return codes: 0 solved; 1 wrong inertia; 2 singular; 3 G R^-1 G^T not positive
    definite; 4 out of memory.  n_neg_out: negative eigenvalues of the stages and of Psi
-   (the stages' count stops once it exceeds nfx: Psi cannot make up for more).  threads:
+   (the stages' count stops once it exceeds nfx: Psi cannot make up for more; with the
+   terminal state held by the last two stages, at the first, and Psi's is -1).  threads:
    2 prepares the stages on a second thread (1: all on the caller's). */
 int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int *scol,
                const double *Q, const double *q, const double *S, const double *R,
@@ -598,6 +789,18 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
         grow[2 * f + gcnt[f]] = i;
         gval[2 * f + gcnt[f]] = gam[IDX(i, f, nf)];
         gcnt[f]++;
+      }
+  }
+  /* the terminal state held whole, and Gam pairing the states: column f has its two
+     nonzeros in rows ra[f], rb[f] (values g1, g2), every row in one column */
+  int held = nfx == nx && nx == 2 * nf && K >= 3;
+  for (int f = 0; held && f < nf; f++) held = gcnt[f] == 2;
+  if (held) {
+    int seen[512] = {0};
+    for (int f = 0; f < nf; f++)
+      for (int m = 0; m < 2; m++) {
+        if (seen[grow[2 * f + m]]) held = 0;
+        seen[grow[2 * f + m]] = 1;
       }
   }
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
@@ -654,14 +857,112 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
                .gss = gss, .GRt = GRt, .SR = SR, .Y = Y, .X = X, .ev = t, .va = t + nf,
                .vf = t + nf + na, .K = K};
   t += 2 * (size_t)nf + na;
+  /* the held terminal state's: Phi and phi0 of stages K-1, K-2; C1 = N A_{K-1} (the rows
+     of the terminal state that the forces of stage K-1 cannot reach); C1 Gam and its LU */
+  double *Phi1 = t; t += nfn;
+  double *Phi2 = t; t += nfn;
+  double *C1 = t; t += nfn;
+  double *Oth = t; t += nfn;
+  double *CG = t; t += nff;
+  double *Th = t; t += nxx;
+  double *TP = t; t += nxx;
+  double *XX = t; t += (size_t)ns * ns;
+  double *phi1 = t; t += nf;
+  double *phi2 = t; t += nf;
+  double *mu1 = t; t += nf;
+  double *mu2 = t; t += nf;
+  double *vh = t; t += 3 * (size_t)nf;
+  double *ef = t; t += nx;
+  double *gv = t; t += nx;
+  int piv[256];
   atomic_init(&prep.ready, K);
   atomic_init(&prep.failed, -1);
   atomic_init(&prep.stop, 0);
   pthread_t helper;
   int threaded = threads > 1 && K > 1 && pthread_create(&helper, NULL, prep_all, &prep) == 0;
   int n_neg = 0, ret = 0, psi_neg = 0;
-  /* terminal cost-to-go: the held components' curvature moved into the gradient */
+  if (held) {
+    /* stage K-1: dx_K = A dx + Gam G dv + c = e.  Its Gam-part holds the forces, G dv =
+       Phi1 dx + phi1 (Phi1 = -Gam^+ A, phi1 = Gam^+ (e - c)); the rest, N (A dx + c - e)
+       = 0 with N's row f = g2 e_ra^T - g1 e_rb^T, is C1 dx_{K-1} = d1 for stage K-2 */
+    const double *A1 = A + nxx * (K - 1), *c1 = c + (size_t)nx * (K - 1);
+    for (int j = 0; j < nfx; j++) ef[fidx[j]] = e[j];
+    for (int f = 0; f < nf; f++) {
+      int ia = grow[2 * f], ib = grow[2 * f + 1];
+      double g1 = gval[2 * f], g2 = gval[2 * f + 1], n2 = g1 * g1 + g2 * g2;
+      const double *aa = A1 + IDX(ia, 0, nx), *ab = A1 + IDX(ib, 0, nx);
+      double *o = Phi1 + IDX(f, 0, nx), *o2 = C1 + IDX(f, 0, nx);
+      for (int i = 0; i < nx; i++) {
+        o[i] = -(g1 * aa[i] + g2 * ab[i]) / n2;
+        o2[i] = g2 * aa[i] - g1 * ab[i];
+      }
+      double ra = ef[ia] - c1[ia], rb = ef[ib] - c1[ib];
+      phi1[f] = (g1 * ra + g2 * rb) / n2;
+      vh[f] = g2 * ra - g1 * rb; /* d1 */
+    }
+    if (threaded ? prep_wait(&prep, K - 1) : prep_stage(&prep, K - 1)) { ret = 3; goto done; }
+    if (threaded ? prep_wait(&prep, K - 2) : prep_stage(&prep, K - 2)) { ret = 3; goto done; }
+    held = well_posed(nf, Ls + nff * (K - 1)) && well_posed(nf, Ls + nff * (K - 2));
+    /* and A_{K-1}, A_{K-2} invertible (the multipliers come through them, below) */
+    for (int k = K - 2; held && k < K; k++) {
+      memset(gv, 0, sizeof(double) * (size_t)nx);
+      held = !block_solve_t(nx, bs, A + nxx * k, gv);
+    }
+  }
+  if (held) {
+    double *P1 = Ps + nxx * (K - 1), *p1 = ps + (size_t)nx * (K - 1);
+    held_stage(nx, nf, ns, scol, Q + nxx * (K - 1), q + (size_t)nx * (K - 1), Phi1, phi1,
+               Lis + nff * (K - 1), Xts + nfs * (K - 1), Hss + (size_t)ns * ns * (K - 1),
+               gfs + (size_t)nf * (K - 1), gss + (size_t)ns * (K - 1), Oth, XX, vh + nf,
+               P1, p1);
+    /* stage K-2: C1 (A' dx + Gam f + c') = d1 holds its forces f = G' dv' as well:
+       Phi2 = -(C1 Gam)^-1 C1 A', phi2 = (C1 Gam)^-1 (d1 - C1 c') */
+    const double *A2 = A + nxx * (K - 2), *c2 = c + (size_t)nx * (K - 2);
+    for (int f = 0; f < nf; f++)
+      for (int g = 0; g < nf; g++) {
+        double sum = 0.0;
+        for (int m = 0; m < 2; m++) sum += C1[IDX(f, grow[2 * g + m], nx)] * gval[2 * g + m];
+        CG[IDX(f, g, nf)] = sum;
+      }
+    if (lu(nf, CG, piv)) {
+      held = 0; /* not reachable in two stages: the general recursion below */
+    } else {
+      x_a(nx, bs, nf, C1, nx, A2, Phi2, nx);
+      for (size_t i = 0; i < nfn; i++) Phi2[i] = -Phi2[i];
+      for (int f = 0; f < nf; f++) phi2[f] = vh[f] - dot(nx, C1 + IDX(f, 0, nx), c2);
+      lu_solve(nf, nx, CG, piv, Phi2);
+      lu_solve(nf, 1, CG, piv, phi2);
+      double *P2 = Ps + nxx * (K - 2), *p2 = ps + (size_t)nx * (K - 2);
+      held_stage(nx, nf, ns, scol, Q + nxx * (K - 2), q + (size_t)nx * (K - 2), Phi2, phi2,
+                 Lis + nff * (K - 2), Xts + nfs * (K - 2), Hss + (size_t)ns * ns * (K - 2),
+                 gfs + (size_t)nf * (K - 2), gss + (size_t)ns * (K - 2), Oth, XX, vh + nf,
+                 P2, p2);
+      /* dx_{K-1} = T dx + t0 (T = A' + Gam Phi2, t0 = c' + Gam phi2): P2 += T^T P1 T,
+         p2 += T^T (P1 t0 + p1) */
+      memcpy(Th, A2, sizeof(double) * nxx);
+      memcpy(gv, c2, sizeof(double) * (size_t)nx);
+      for (int f = 0; f < nf; f++)
+        for (int m = 0; m < 2; m++) {
+          double g = gval[2 * f + m];
+          double *tr = Th + IDX(grow[2 * f + m], 0, nx);
+          const double *pr = Phi2 + IDX(f, 0, nx);
+          for (int i = 0; i < nx; i++) tr[i] += g * pr[i];
+          gv[grow[2 * f + m]] += g * phi2[f];
+        }
+      gemm(nx, nx, nx, 1.0, Th, 1, nx, P1, nx, 0.0, TP, nx, 0);
+      gemm(nx, nx, nx, 1.0, TP, nx, 1, Th, nx, 1.0, P2, nx, C_LOWER);
+      mirror(nx, P2, nx);
+      for (int i = 0; i < nx; i++) vx[i] = p1[i] + dot(nx, P1 + IDX(i, 0, nx), gv);
+      gemv_t(nx, nx, Th, nx, vx, 1.0, p2);
+    }
+  }
+  /* the terminal rows of the general recursion (none where the last stages held them:
+     then every stage's Z must be positive definite, and n_neg_out[1] is -1) */
+  int nt = held ? 0 : nfx;
+  if (held) psi_neg = -1;
   double *P = Ps + nxx * K, *p0 = ps + (size_t)nx * K, *Pi = Pis + nxf * K;
+  if (!held) {
+  /* terminal cost-to-go: the held components' curvature moved into the gradient */
   memcpy(P, Q + nxx * K, sizeof(double) * nxx);
   memcpy(p0, q + (size_t)nx * K, sizeof(double) * nx);
   for (int i = 0; i < nx; i++)
@@ -675,7 +976,8 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   for (int j = 0; j < nfx; j++) Pi[IDX(fidx[j], j, nfx)] = 1.0;
   memset(Psi, 0, sizeof(double) * (size_t)nfx * nfx);
   memset(gK, 0, sizeof(double) * (size_t)(nfx + 1));
-  for (int k = K - 1; k >= 0; k--) {
+  }
+  for (int k = held ? K - 3 : K - 1; k >= 0; k--) {
     const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
     const double *ck = c + (size_t)nx * k, *rk = r + (size_t)na * k;
     double *Pn = Ps + nxx * (k + 1), *pn = ps + (size_t)nx * (k + 1);
@@ -752,7 +1054,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       }
     }
     n_neg += neg;
-    if (n_neg > nfx) { ret = 1; goto done; } /* Psi has only nfx eigenvalues */
+    if (n_neg > nt) { ret = 1; goto done; } /* Psi has only nt eigenvalues */
     int vflag = vlow[k] != 0.0 ? OP_A_LOWER : 0;
     /* Ot = L^-1 (X + Y E) = Xt + L^T E;  Oc = V^T Ot;  HO = Oc^T D Oc (lower) */
     gemm(nf, nx, nf, 1.0, L, 1, nf, Ek, nx, 0.0, Ot, nx, OP_A_UPPER);
@@ -793,7 +1095,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     for (int i = 0; i < nx; i++) pk[i] += qk[i] - vx2[i];
     /* the terminal rows: Bc = V^T L^T Gam^T Pi;  Psi += Bc^T D Bc;
        Pi_k = A^T Pi - Oc^T D Bc */
-    if (nfx > 0) {
+    if (nt > 0) {
       double *Pik = Pis + nxf * k;
       for (int f = 0; f < nf; f++) {
         double *o = gPi + IDX(f, 0, nfx);
@@ -827,7 +1129,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   }
   /* Psi's inertia now, before the forward pass: with the stages' count it decides the
      inertia, and a wrong one needs no step */
-  if (nfx > 0) {
+  if (nt > 0) {
     memcpy(Psii, Psi, sizeof(double) * (size_t)nfx * nfx);
     mirror(nfx, Psii, nfx);
     memcpy(ptmp, Psii, sizeof(double) * (size_t)nfx * nfx);
@@ -836,14 +1138,14 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     if (n_neg != psi_neg) { ret = 1; goto done; }
   }
   /* nu = Psi^-1 (dx_K[fixed] - e) of the step with nu = 0 (accumulated above) */
-  for (int i = 0; i < nfx; i++) {
+  for (int i = 0; i < nt; i++) {
     double s = 0.0;
-    for (int j = 0; j < nfx; j++) s += Psii[IDX(i, j, nfx)] * (gK[j] - e[j]);
+    for (int j = 0; j < nt; j++) s += Psii[IDX(i, j, nfx)] * (gK[j] - e[j]);
     nu[i] = s;
   }
   /* the forward pass, with nu */
   memset(dx, 0, sizeof(double) * nx);
-  for (int k = 0; k < K; k++) {
+  for (int k = 0; k < (held ? K - 2 : K); k++) {
     const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k;
     const double *ck = c + (size_t)nx * k;
     const double *Ek = Es + nfn * k, *rinv = rinvs + (size_t)na * k;
@@ -852,7 +1154,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     const double *dxk = dx + (size_t)nx * k;
     double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
     /* pin = Pi_{k+1} nu; e + Gam^T pin + E dx */
-    for (int i = 0; i < nx; i++) vx[i] = dot(nfx, Pin + IDX(i, 0, nfx), nu);
+    for (int i = 0; i < nx; i++) vx[i] = dot(nt, Pin + IDX(i, 0, nfx), nu);
     for (int f = 0; f < nf; f++) {
       double s = es[IDX(k, f, nf)];
       for (int m = 0; m < gcnt[f]; m++) s += gval[2 * f + m] * vx[grow[2 * f + m]];
@@ -881,6 +1183,46 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     double *lk = lam + (size_t)nx * k;
     for (int i = 0; i < nx; i++) lk[i] = ps[IDX(k + 1, i, nx)] + vx[i];
     gemv_t(nx, nx, Pn, nx, dx1, 1.0, lk); /* P is symmetric: its rows are its columns */
+  }
+  if (held) {
+    /* the last two stages' steps; dx_K = e up to rounding */
+    for (int k = K - 2; k < K; k++) {
+      const double *Ak = A + nxx * k, *Gk = G + (size_t)nf * na * k, *ck = c + (size_t)nx * k;
+      const double *dxk = dx + (size_t)nx * k;
+      double *dx1 = dx + (size_t)nx * (k + 1), *dvk = dv + (size_t)na * k;
+      held_step(nx, nf, na, ns, scol, S + nas * k, r + (size_t)na * k, Gk,
+                rinvs + (size_t)na * k, Lis + nff * k, k == K - 1 ? Phi1 : Phi2,
+                k == K - 1 ? phi1 : phi2, dxk, va, vf, k == K - 1 ? mu1 : mu2, dvk);
+      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
+      for (int b0 = 0; b0 < nx; b0 += bs)
+        for (int i = b0; i < b0 + bs; i++) {
+          double s = ck[i];
+          for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
+          dx1[i] = s;
+        }
+      for (int f = 0; f < nf; f++)
+        for (int m = 0; m < 2; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
+    }
+    /* the multipliers, knot by knot from lam_{K-3} (the recursion's, P_{K-2} dx_{K-2} +
+       p_{K-2}), by the states' stationarity: A_k^T lam_k = lam_{k-1} - Q_k dx_k - S_k^T dv_k
+       - q_k (A_k invertible: checked above; near the identity).  Not from the held
+       forces' multipliers mu, which go through Y^-1 (measured where Y's condition was 6e10:
+       an error of 2e-6 of lam this way, 1e-5 to 1e-3 through mu) */
+    for (int k = K - 2; k < K; k++) {
+      double *lk = lam + (size_t)nx * k;
+      const double *lp = lam + (size_t)nx * (k - 1), *dxk = dx + (size_t)nx * k;
+      const double *dvk = dv + (size_t)na * k, *Qk = Q + nxx * k, *qk = q + (size_t)nx * k;
+      for (int i = 0; i < nx; i++) lk[i] = lp[i] - qk[i] - dot(nx, Qk + IDX(i, 0, nx), dxk);
+      for (int j = 0; j < ns; j++) lk[scol[j]] -= dot(na, S + nas * k + IDX(j, 0, na), dvk);
+      block_solve_t(nx, bs, A + nxx * k, lk);
+    }
+    const double *lb = lam + (size_t)nx * (K - 1);
+    /* the terminal rows' multiplier: lam_{K-1} - q_K - Q_K dx_K on the held components */
+    for (int i = 0; i < nfx; i++) {
+      const double *qr = Q + nxx * K + IDX(fidx[i], 0, nx);
+      nu[i] = lb[fidx[i]] - q[(size_t)nx * K + fidx[i]] - dot(nx, qr, dx + (size_t)nx * K);
+    }
+    goto done;
   }
   /* the terminal rows' multiplier as stated: nu + Q_K[f, f] e - (Q_K dx_K)[f] */
   for (int i = 0; i < nfx; i++) {

@@ -21,7 +21,7 @@ from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 9
+VERSION = 10
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-pthread", "-fPIC", "-shared")
 #: A call prepares the stages' parts that do not depend on the cost-to-go on a second
@@ -131,7 +131,9 @@ class CompiledLq:
         if ret == 4:
             raise MemoryError("the Riccati recursion could not allocate its workspace")
         if ret != 0:
-            why = {1: f"{neg[0]} negative stage eigenvalues, {neg[1]} in Psi",
+            held = f"{neg[0]} negative stage eigenvalue (the final state held)"
+            why = {1: held if neg[1] < 0 else
+                   f"{neg[0]} negative stage eigenvalues, {neg[1]} in Psi",
                    2: "singular", 3: "G R^-1 G^T is not positive definite"}.get(ret, str(ret))
             raise InertiaError(why)
         return LqStep(dx, dv, lam, nu)
