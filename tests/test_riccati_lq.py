@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -411,3 +413,57 @@ def test_held_final_state_is_taken_up_by_the_last_two_stages(tmp_path, monkeypat
             assert np.abs(getattr(got, name) - want).max() < 1e-7 * (1 + np.abs(want).max()), name
         seen.add("solved")
     assert seen == {"refused", "solved"}
+
+
+def test_blasfeo_products_give_our_kernels_answers_and_refusals(tmp_path, monkeypatch) -> None:
+    """The larger products through the BLASFEO built for this CPU (VERSION 11) give
+    answers as close to the dense KKT solve as the library's own kernels (a few of these
+    random systems are ill-conditioned: there both are 1e-8 to 1e-5 from it), and the same
+    refusals: held and general final states, convex and indefinite stages."""
+    from fieldplan.solvers import blasfeo
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    if not blasfeo.ensure_loaded(quiet=True).tuned:
+        pytest.skip("the BLASFEO built for this CPU is not in use: "
+                    f"{blasfeo.ensure_loaded(quiet=True).note}")
+    monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
+    path = riccati_library().path
+    own = CompiledLq(path, 4, np.arange(0, 8, 2), blas=False)
+    fast = CompiledLq(path, 4, np.arange(0, 8, 2), blas=True)
+    assert own.blas is None and fast.blas is not None
+    outcomes = set()
+    for seed in range(16):
+        for n_fixed in (0, 3, 8):
+            pb = _block_problem(np.random.default_rng(500 + seed), n_fixed,
+                                convex=seed % 2 == 0)
+            try:
+                want = own(pb)
+            except InertiaError as exc:
+                with pytest.raises(InertiaError, match=re.escape(str(exc))):
+                    fast(pb)
+                outcomes.add("refused")
+                continue
+            got = fast(pb)
+            for name, ref in zip(("dx", "dv", "lam", "nu"), _dense(pb)):
+                if ref.size:
+                    scale = 1 + np.abs(ref).max()
+                    ours = np.abs(getattr(want, name) - ref).max() / scale
+                    theirs = np.abs(getattr(got, name) - ref).max() / scale
+                    assert theirs <= 10 * ours + 1e-11, (name, theirs, ours)
+            outcomes.add("solved")
+    assert outcomes == {"refused", "solved"}
+
+
+def test_recursion_keeps_its_own_kernels_without_the_tuned_blasfeo(monkeypatch) -> None:
+    """Where the BLASFEO built for this CPU is not the one in use (CasADi's generic copy),
+    the recursion uses its own kernels, and asking for BLASFEO says why it cannot."""
+    from fieldplan.solvers import blasfeo, riccati_lq_c
+    from fieldplan.solvers.riccati_lq_c import CompiledLq, riccati_library
+
+    wheel = blasfeo.BlasfeoState(False, "", "GENERIC", "FIELDPLAN_BLASFEO=wheel")
+    monkeypatch.setattr(blasfeo, "ensure_loaded", lambda quiet=False: wheel)
+    assert riccati_lq_c.blasfeo_routines() is None
+    path = riccati_library().path
+    assert CompiledLq(path, 4, np.arange(0, 8, 2)).blas is None
+    with pytest.raises(RuntimeError, match="not in use"):
+        CompiledLq(path, 4, np.arange(0, 8, 2), blas=True)

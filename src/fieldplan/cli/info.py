@@ -60,7 +60,10 @@ def solver_info() -> list[tuple[str, str]]:
     cc = which_compiler("CC", "cc", "gcc")
     rows.append(("riccati", "our interior-point method; its recursion and stage evaluation "
                  + (f"compiled with {cc} (once for every shape and CPU)" if cc else
-                    "in numpy (no C compiler)")))
+                    "in numpy (no C compiler)")
+                 + ("; the recursion's larger products through the BLASFEO above"
+                    if cc and state.tuned else
+                    "; the recursion on its own kernels (no tuned BLASFEO)" if cc else "")))
     from ..machine import cores
 
     n = cores()

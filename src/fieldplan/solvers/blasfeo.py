@@ -5,7 +5,9 @@ whose dense kernels are plain C (``nm -D`` lists 4x4 ``kernel_dgemm_nt`` only). 
 linear algebra is BLASFEO, so on a CPU with AVX2 and FMA a build for ``X64_INTEL_HASWELL``
 makes FATROP's search direction about three times faster (measured on this project's
 eight-ball benchmark: see ``benchmarks/README.md``). The install (``setup.py``) builds the
-vendored sources of the same version into ``fieldplan/_blasfeo/libblasfeo.so.0``.
+vendored sources of the same version into ``fieldplan/_blasfeo/libblasfeo.so.0``. The
+riccati method's compiled recursion takes its larger products from the same library where
+it is in use (:func:`fieldplan.solvers.riccati_lq_c.blasfeo_routines`).
 
 CasADi's FATROP plugin finds its BLASFEO through ``RUNPATH $ORIGIN`` by the SONAME
 ``libblasfeo.so.0``; a library of that SONAME that is already loaded is used instead, so

@@ -203,6 +203,73 @@ static void mirror(int n, double *a, int lda) {
   for (int i = 0; i < n; i++)
     for (int j = i + 1; j < n; j++) a[IDX(i, j, lda)] = a[IDX(j, i, lda)];
 }
+/* Column-major BLAS routines with the BLAS calling convention (BLASFEO's blasfeo_blas_*,
+   of the BLASFEO built for this CPU at install time), where the caller passes them: two to
+   three times our kernels' speed on the sizes of thirty-two balls (G R^-1 G^T's 64 x 64 x
+   256: 48 against 138 us; Oc^T Oc's 128 x 128 x 64: 25 against 64 us; L^T E's 64 x 128:
+   16 against 27 us).  NULL: our kernels. */
+typedef void (*dgemm_fn)(const char *, const char *, const int *, const int *, const int *,
+                         const double *, const double *, const int *, const double *,
+                         const int *, const double *, double *, const int *);
+typedef void (*dsyrk_fn)(const char *, const char *, const int *, const int *, const double *,
+                         const double *, const int *, const double *, double *, const int *);
+typedef void (*dtrmm_fn)(const char *, const char *, const char *, const char *, const int *,
+                         const int *, const double *, const double *, const int *, double *,
+                         const int *);
+typedef struct {
+  dgemm_fn gemm;
+  dsyrk_fn syrk;
+  dtrmm_fn trmm;
+} Blas;
+
+/* zero the m x n row-major C (a BLAS may read C where beta == 0, and a workspace may hold
+   anything) */
+static void zero_rows(int m, int n, double *C, int ldc) {
+  for (int i = 0; i < m; i++) memset(C + IDX(i, 0, ldc), 0, sizeof(double) * (size_t)n);
+}
+
+/* C = alpha A B^T (+ C when beta == 1), row-major, as gemm_nt (lower: only C's lower
+   triangle is wanted), by the BLAS where given */
+static void mm_nt(const Blas *b, int m, int n, int k, double alpha, const double *A, int lda,
+                  const double *B, int ldb, double beta, double *C, int ldc, int lower) {
+  if (!b) {
+    gemm_nt(m, n, k, alpha, A, lda, B, ldb, beta, C, ldc, lower);
+    return;
+  }
+  if (beta == 0.0) zero_rows(m, n, C, ldc);
+  /* row-major C = A B^T is column-major C^T = B A^T: B and A column-major k x n, k x m */
+  b->gemm("T", "N", &n, &m, &k, &alpha, B, &ldb, A, &lda, &beta, C, &ldc);
+}
+
+/* C = A^T A (n x n, lower triangle; A k x n row-major), as gemm(.., A, 1, lda, A, ..,
+   C_LOWER), by the BLAS where given */
+static void mm_ata(const Blas *b, int n, int k, const double *A, int lda, double *C, int ldc) {
+  if (!b) {
+    gemm(n, n, k, 1.0, A, 1, lda, A, lda, 0.0, C, ldc, C_LOWER);
+    return;
+  }
+  double one = 1.0, zero = 0.0;
+  zero_rows(n, n, C, ldc);
+  /* row-major lower = column-major upper; A is column-major n x k (A^T) */
+  b->syrk("U", "N", &n, &k, &one, A, &lda, &zero, C, &ldc);
+}
+
+/* C = op(T) B for a lower triangular T (n x n, row-major; op: its transpose where trans)
+   and B, C n x m row-major (ld m), as gemm(.., OP_A_UPPER or OP_A_LOWER), by the BLAS
+   where given (into a copy of B) */
+static void mm_tri(const Blas *b, int n, int m, const double *T, int trans, const double *B,
+                   double *C) {
+  if (!b) {
+    gemm(n, m, n, 1.0, T, trans ? 1 : n, trans ? n : 1, B, m, 0.0, C, m,
+         trans ? OP_A_UPPER : OP_A_LOWER);
+    return;
+  }
+  double one = 1.0;
+  memcpy(C, B, sizeof(double) * (size_t)n * m);
+  /* column-major C^T (m x n) = B^T op(T)^T; T's column-major view is T^T (upper) */
+  b->trmm("R", "U", trans ? "T" : "N", "N", &m, &n, &one, T, &n, C, &m);
+}
+
 /* a[i, l] -= w[i ws] col[l] for j < l <= i < n: the right-looking update of the lower
    triangle after column j (each row's update one contiguous axpy) */
 static void trailing_update(int n, int j, double *a, const double *w, int ws,
@@ -484,6 +551,7 @@ static void command_step(int nf, int na, const double *Gk, const double *rinv,
    X, ev, va, vf: scratch of the one who prepares. */
 typedef struct {
   int nf, na, ns;
+  const Blas *blas; /* the caller's BLAS, or NULL */
   const double *S, *R, *r, *G;
   double *rinvs, *Lis, *Ls, *Xts, *Hss, *gfs, *gss;
   double *GRt, *SR, *Y, *X, *ev, *va, *vf;
@@ -511,9 +579,9 @@ static int prep_stage(Prep *p, int k) {
     double *o = SR + IDX(j, 0, na);
     for (int a = 0; a < na; a++) o[a] = sj[a] * rinv[a];
   }
-  gemm_nt(nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
+  mm_nt(p->blas, nf, nf, na, 1.0, GRt, na, Gk, na, 0.0, Y, nf, 1);
   mirror(nf, Y, nf);
-  gemm_nt(nf, ns, na, 1.0, Gk, na, SR, na, 0.0, X, ns, 0);
+  mm_nt(p->blas, nf, ns, na, 1.0, Gk, na, SR, na, 0.0, X, ns, 0);
   /* L L^T = Y */
   memcpy(L, Y, sizeof(double) * nff);
   if (chol(nf, L, p->ev)) {
@@ -529,7 +597,7 @@ static int prep_stage(Prep *p, int k) {
   tri_inv(nf, L, Li);
   /* Xt = L^-1 X;  Hs = Sc^T R^-1 Sc - Xt^T Xt  (ns x ns, lower) */
   gemm(nf, ns, nf, 1.0, Li, nf, 1, X, ns, 0.0, Xt, ns, OP_A_LOWER);
-  gemm_nt(ns, ns, na, 1.0, ScTk, na, SR, na, 0.0, Hs, ns, 1);
+  mm_nt(p->blas, ns, ns, na, 1.0, ScTk, na, SR, na, 0.0, Hs, ns, 1);
   gemm(ns, ns, nf, -1.0, Xt, 1, ns, Xt, ns, 1.0, Hs, ns, C_LOWER);
   /* gf = L^-1 gr (gr = GR r);  gs = Sc^T R^-1 r - Xt^T gf */
   for (int a = 0; a < na; a++) va[a] = rinv[a] * rk[a];
@@ -770,12 +838,24 @@ long fp_riccati_work(int K, int nx, int nf, int na, int nfx, int ns) {
    definite; 4 out of memory.  n_neg_out: negative eigenvalues of the stages and of Psi
    (the stages' count stops once it exceeds nfx: Psi cannot make up for more; with the
    terminal state held by the last two stages, at the first, and Psi's is -1).  threads:
-   2 prepares the stages on a second thread (1: all on the caller's). */
+   2 prepares the stages on a second thread (1: all on the caller's).  blas_fns: dgemm,
+   dsyrk and dtrmm with the BLAS calling convention for the larger products (see Blas), or
+   NULL for our kernels. */
 int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int *scol,
                const double *Q, const double *q, const double *S, const double *R,
                const double *r, const double *A, const double *G, const double *c,
                const double *gam, const int *fidx, const double *e, double *dx, double *dv,
-               double *lam, double *nu, int *n_neg_out, double *work, int threads) {
+               double *lam, double *nu, int *n_neg_out, double *work, int threads,
+               void *const *blas_fns) {
+  /* the caller's BLAS: blasfeo_blas_dgemm, _dsyrk, _dtrmm (see Blas), or NULL */
+  Blas blas_v = {0};
+  const Blas *blas = NULL;
+  if (blas_fns && blas_fns[0] && blas_fns[1] && blas_fns[2]) {
+    blas_v.gemm = (dgemm_fn)blas_fns[0];
+    blas_v.syrk = (dsyrk_fn)blas_fns[1];
+    blas_v.trmm = (dtrmm_fn)blas_fns[2];
+    blas = &blas_v;
+  }
   /* Gam's nonzeros, column by column (at most two) */
   int grow[2 * 256];
   double gval[2 * 256];
@@ -852,7 +932,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
   double *vb = t; t += nx;      /* b_k: dx_{k+1} of that step where dx_k = 0 */
   double *va2 = t; t += na;
   double *colb = t; t += nf;    /* ldl's column */
-  Prep prep = {.nf = nf, .na = na, .ns = ns, .S = S, .R = R, .r = r, .G = G,
+  Prep prep = {.nf = nf, .na = na, .ns = ns, .blas = blas, .S = S, .R = R, .r = r, .G = G,
                .rinvs = rinvs, .Lis = Lis, .Ls = Ls, .Xts = Xts, .Hss = Hss, .gfs = gfs,
                .gss = gss, .GRt = GRt, .SR = SR, .Y = Y, .X = X, .ev = t, .va = t + nf,
                .vf = t + nf + na, .K = K};
@@ -1057,13 +1137,23 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     if (n_neg > nt) { ret = 1; goto done; } /* Psi has only nt eigenvalues */
     int vflag = vlow[k] != 0.0 ? OP_A_LOWER : 0;
     /* Ot = L^-1 (X + Y E) = Xt + L^T E;  Oc = V^T Ot;  HO = Oc^T D Oc (lower) */
-    gemm(nf, nx, nf, 1.0, L, 1, nf, Ek, nx, 0.0, Ot, nx, OP_A_UPPER);
+    mm_tri(blas, nf, nx, L, 1, Ek, Ot);
     for (int f = 0; f < nf; f++)
       for (int j = 0; j < ns; j++) Ot[IDX(f, scol[j], nx)] += Xt[IDX(f, j, ns)];
-    gemm(nf, nx, nf, 1.0, Vt, nf, 1, Ot, nx, 0.0, Oc, nx, vflag);
-    for (int f = 0; f < nf; f++)
-      for (int i = 0; i < nx; i++) DOc[IDX(f, i, nx)] = D[f] * Oc[IDX(f, i, nx)];
-    gemm(nx, nx, nf, 1.0, Oc, 1, nx, DOc, nx, 0.0, HO, nx, C_LOWER);
+    if (vflag) {
+      mm_tri(blas, nf, nx, Vt, 0, Ot, Oc);
+    } else {
+      gemm(nf, nx, nf, 1.0, Vt, nf, 1, Ot, nx, 0.0, Oc, nx, 0);
+    }
+    int unit_d = 1;
+    for (int f = 0; f < nf; f++) unit_d &= D[f] == 1.0;
+    if (unit_d) { /* Z positive definite: HO = Oc^T Oc */
+      mm_ata(blas, nx, nf, Oc, nx, HO, nx);
+    } else {
+      for (int f = 0; f < nf; f++)
+        for (int i = 0; i < nx; i++) DOc[IDX(f, i, nx)] = D[f] * Oc[IDX(f, i, nx)];
+      gemm(nx, nx, nf, 1.0, Oc, 1, nx, DOc, nx, 0.0, HO, nx, C_LOWER);
+    }
     /* P_k = Q_k + A^T P A - Hx (lower, then mirrored) */
     double *Pk = Ps + nxx * k, *pk = ps + (size_t)nx * k;
     const double *Qk = Q + nxx * k;

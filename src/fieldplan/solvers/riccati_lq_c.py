@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 
 from ..machine import cores, second_core
+from . import blasfeo
 from .compiled import CompiledLibrary, compiled_c, shape_key
 from .riccati_lq import InertiaError, LqProblem, LqStep
 
 #: Version of the C code: part of its compile-cache key.
-VERSION = 10
+VERSION = 11
 #: Compiler flags (the library is small: it compiles in about a second).
 FLAGS = ("-O3", "-march=native", "-pthread", "-fPIC", "-shared")
 #: A call prepares the stages' parts that do not depend on the cost-to-go on a second
@@ -51,6 +52,26 @@ def riccati_library(log: Callable[[str], None] | None = None) -> CompiledLibrary
     return compiled_c("riccati", key, source, FLAGS, "the Riccati recursion", log)
 
 
+def blasfeo_routines() -> Any | None:
+    """``blasfeo_blas_dgemm``, ``_dsyrk`` and ``_dtrmm`` of the BLASFEO built for this CPU at
+    install time, as the C array the recursion takes, where that BLASFEO is the one this
+    process uses (:func:`~fieldplan.solvers.blasfeo.ensure_loaded`), else None. The
+    recursion's larger products (``G R^-1 G^T``, ``G R^-1 S``, ``S^T R^-1 S``, the
+    cost-to-go's ``L^T E``, ``V^T Ot``, ``Oc^T Oc``) then go through them, two to three
+    times faster than its own kernels at thirty-two balls (see ``riccati_lq_c.c``,
+    ``Blas``). CasADi's generic copy is not taken: its kernels are plain C."""
+    state = blasfeo.ensure_loaded(quiet=True)
+    if not state.tuned:
+        return None
+    try:
+        lib = ctypes.CDLL(state.path)
+        fns = [ctypes.cast(getattr(lib, f"blasfeo_blas_{n}"), ctypes.c_void_p).value
+               for n in ("dgemm", "dsyrk", "dtrmm")]
+    except (OSError, AttributeError):
+        return None
+    return (ctypes.c_void_p * 3)(*fns)
+
+
 def _c(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
@@ -67,12 +88,12 @@ class CompiledLq:
     of the same sizes, so an instance is not to be called from two threads at once."""
 
     def __init__(self, path: Path, block: int, s_cols: np.ndarray,
-                 threaded: bool = True) -> None:
+                 threaded: bool = True, blas: bool | None = None) -> None:
         self.lib = ctypes.CDLL(str(path))
         fn = self.lib.fp_riccati
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [_I, _D,
-                                                                         ctypes.c_int]
+        fn.argtypes = [ctypes.c_int] * 7 + [_I] + [_D] * 9 + [_I] + [_D] * 5 + [
+            _I, _D, ctypes.c_int, ctypes.c_void_p]
         self._fn = fn
         # a library of an earlier VERSION (the benchmark's --before) has no workspace
         # argument: it allocates its own and ignores the extra NULL one
@@ -86,6 +107,10 @@ class CompiledLq:
         self._threaded = threaded
         self.block = int(block)
         self.s_cols = np.ascontiguousarray(s_cols, dtype=np.int32)
+        #: BLASFEO's routines for the larger products (VERSION 11), or None: our kernels
+        self.blas = blasfeo_routines() if blas is None or blas else None
+        if blas and self.blas is None:
+            raise RuntimeError("the BLASFEO built for this CPU is not in use")
 
     def _s_array(self, pb: LqProblem) -> np.ndarray:
         """The ``S`` the library reads: the problem's (its position columns, transposed)."""
@@ -127,7 +152,8 @@ class CompiledLq:
         ret = self._fn(n_st, nx, nf, na, len(fidx), self.block, len(self.s_cols),
                        self.s_cols.ctypes.data_as(_I), *[ptr(a) for a in ins],
                        fidx.ctypes.data_as(_I), ptr(e), ptr(dx), ptr(dv), ptr(lam), ptr(nu),
-                       neg.ctypes.data_as(_I), work, self.threads_for(pb, free))
+                       neg.ctypes.data_as(_I), work, self.threads_for(pb, free),
+                       self.blas)
         if ret == 4:
             raise MemoryError("the Riccati recursion could not allocate its workspace")
         if ret != 0:
