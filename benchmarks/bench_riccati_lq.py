@@ -1,19 +1,21 @@
 """One Newton step of the ``riccati`` method: numpy reference against the compiled recursion.
 
 Builds random Newton systems of the eight-ball sizes (K = 200 stages, 32 states, 16 force
-components, 64 commands, all 32 terminal components held) and of the sixteen-ball ones
-(``--balls 16``: K = 400, 64 states, 32 force components, 144 commands) with the
+components, 64 commands, all 32 terminal components held), of the sixteen-ball ones
+(``--balls 16``: K = 400, 64 states, 32 force components, 144 commands) and of the
+thirty-two-ball ones (``--balls 32``: K = 600, 128 states, 64, 256) with the
 structure the compiled recursion assumes (block-diagonal ``A`` with blocks of 4, ``S``
 nonzero in the even columns, ``Gam`` two nonzeros a column), checks that the compiled step
 agrees with the reference, and prints the median milliseconds per call of the numpy reference
 (:func:`fieldplan.solvers.riccati_lq.solve_lq`), of the C source of an earlier revision
 (``--before``, compiled to a temporary library; skipped when git cannot show it) and of the
-current compiled recursion.
+current compiled recursion, on its own kernels and (where the BLASFEO built at install time
+is in use) with its larger products through BLASFEO.
 
 Usage::
 
     python benchmarks/bench_riccati_lq.py [--calls 50] [--before c089cc9] [--seed 0]
-                                          [--balls 8 16]
+                                          [--balls 8 16 32]
 """
 
 from __future__ import annotations
@@ -115,16 +117,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--before", default="c089cc9",
                     help="git revision whose C recursion to compare ('' to skip)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--balls", type=int, nargs="+", default=[8, 16], choices=[8, 16],
+    ap.add_argument("--balls", type=int, nargs="+", default=[8, 16], choices=[8, 16, 32],
                     help="problem sizes (eight balls: K=200, 16 forces, 64 commands; "
-                         "sixteen: K=400, 32 forces, 144 commands)")
+                         "sixteen: K=400, 32 forces, 144 commands; thirty-two: K=600, "
+                         "64 forces, 256 commands)")
     args = ap.parse_args(argv)
     for balls in args.balls:
         pb = (random_problem(args.seed) if balls == 8 else
-              random_problem(args.seed, n_st=400, n_obj=16, nf=32, na=144, spread=True))
-        # fewer timed calls of the larger size (each is about twenty times longer)
-        report(pb, args.before,
-               args.calls if balls == 8 else max(5, args.calls // 5))
+              random_problem(args.seed, n_st=400, n_obj=16, nf=32, na=144, spread=True)
+              if balls == 16 else
+              random_problem(args.seed, n_st=600, n_obj=32, nf=64, na=256, spread=True))
+        # fewer timed calls of the larger sizes (each is twenty to sixty times longer)
+        report(pb, args.before, args.calls if balls == 8 else
+               max(5, args.calls // 5) if balls == 16 else max(3, args.calls // 10))
     return 0
 
 
@@ -142,13 +147,19 @@ def report(pb: LqProblem, before: str, calls: int) -> None:
             rows.append((f"C at {before}", ms, worst(ref, old(pb))))
         elif before:
             print(f"(no C source at revision {before}: skipped)", file=sys.stderr)
-        new = CompiledLq(riccati_library().path, BLOCK, s_cols)
-        rows.append(("C now", median_ms(new, pb, calls), worst(ref, new(pb))))
+        own = CompiledLq(riccati_library().path, BLOCK, s_cols, blas=False)
+        rows.append(("C now, own kernels", median_ms(own, pb, calls), worst(ref, own(pb))))
+        fast = CompiledLq(riccati_library().path, BLOCK, s_cols)
+        if fast.blas is not None:  # the BLASFEO built at install time is in use
+            rows.append(("C now, BLASFEO", median_ms(fast, pb, calls), worst(ref, fast(pb))))
+        else:
+            print("(the BLASFEO built for this CPU is not in use: its row skipped)",
+                  file=sys.stderr)
     n_st, nx = pb.c.shape
     print(f"K={n_st} nx={nx} nf={pb.gam.shape[1]} na={pb.R.shape[1]} nfx={int(pb.fixed.sum())}")
-    print(f"{'':18s} {'ms/call':>9s} {'max rel. diff to reference':>28s}")
+    print(f"{'':22s} {'ms/call':>9s} {'max rel. diff to reference':>28s}")
     for name, ms, err in rows:
-        print(f"{name:18s} {ms:9.2f} {err:28.1e}")
+        print(f"{name:22s} {ms:9.2f} {err:28.1e}")
 
 
 if __name__ == "__main__":
