@@ -812,6 +812,22 @@ static void held_step(int nx, int nf, int na, int ns, const int *scol, const dou
   for (int a = 0; a < na; a++) dv[a] = rinv[a] * (dv[a] - va[a]);
 }
 
+/* dx1 = A_k dx + Gam G_k dv + c_k (A_k block diagonal with blocks of bs; Gam's nonzeros
+   by column: gcnt, grow, gval); fv: nf doubles of scratch (left holding G dv) */
+static void step_state(int nx, int nf, int na, int bs, const double *Ak, const double *Gk,
+                       const double *ck, const int *gcnt, const int *grow, const double *gval,
+                       const double *dxk, const double *dvk, double *fv, double *dx1) {
+  for (int f = 0; f < nf; f++) fv[f] = dot(na, Gk + IDX(f, 0, na), dvk);
+  for (int b0 = 0; b0 < nx; b0 += bs)
+    for (int i = b0; i < b0 + bs; i++) {
+      double s = ck[i];
+      for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
+      dx1[i] = s;
+    }
+  for (int f = 0; f < nf; f++)
+    for (int m = 0; m < gcnt[f]; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * fv[f];
+}
+
 /* doubles of workspace fp_riccati needs */
 static size_t work_size(int K, int nx, int nf, int na, int nfx, int ns) {
   size_t nxx = (size_t)nx * nx, nfn = (size_t)nf * nx, nff = (size_t)nf * nf;
@@ -1258,16 +1274,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
     gemv_t(ns, na, ScTk, na, vs, 1.0, va);
     gemv_t(nf, na, Gk, na, vf, 1.0, va);
     command_step(nf, na, Gk, rinv, Li, Vt, D, vlow[k] != 0.0, va, vf, vf2, vf3, dvk);
-    /* dx+ = A dx + Gam G dv + c */
-    for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
-    for (int b0 = 0; b0 < nx; b0 += bs)
-      for (int i = b0; i < b0 + bs; i++) {
-        double s = ck[i];
-        for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
-        dx1[i] = s;
-      }
-    for (int f = 0; f < nf; f++)
-      for (int m = 0; m < gcnt[f]; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
+    step_state(nx, nf, na, bs, Ak, Gk, ck, gcnt, grow, gval, dxk, dvk, vf2, dx1);
     /* lam_k = P_{k+1} dx+ + p_{k+1} + Pi_{k+1} nu */
     const double *Pn = Ps + nxx * (k + 1);
     double *lk = lam + (size_t)nx * k;
@@ -1283,15 +1290,7 @@ int fp_riccati(int K, int nx, int nf, int na, int nfx, int bs, int ns, const int
       held_step(nx, nf, na, ns, scol, S + nas * k, r + (size_t)na * k, Gk,
                 rinvs + (size_t)na * k, Lis + nff * k, k == K - 1 ? Phi1 : Phi2,
                 k == K - 1 ? phi1 : phi2, dxk, va, vf, k == K - 1 ? mu1 : mu2, dvk);
-      for (int f = 0; f < nf; f++) vf2[f] = dot(na, Gk + IDX(f, 0, na), dvk);
-      for (int b0 = 0; b0 < nx; b0 += bs)
-        for (int i = b0; i < b0 + bs; i++) {
-          double s = ck[i];
-          for (int l = b0; l < b0 + bs; l++) s += Ak[IDX(i, l, nx)] * dxk[l];
-          dx1[i] = s;
-        }
-      for (int f = 0; f < nf; f++)
-        for (int m = 0; m < 2; m++) dx1[grow[2 * f + m]] += gval[2 * f + m] * vf2[f];
+      step_state(nx, nf, na, bs, Ak, Gk, ck, gcnt, grow, gval, dxk, dvk, vf2, dx1);
     }
     /* the multipliers, knot by knot from lam_{K-3} (the recursion's, P_{K-2} dx_{K-2} +
        p_{K-2}), by the states' stationarity: A_k^T lam_k = lam_{k-1} - Q_k dx_k - S_k^T dv_k
