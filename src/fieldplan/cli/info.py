@@ -56,13 +56,14 @@ def solver_info() -> list[tuple[str, str]]:
     else:
         rows.append(("fatrop driver", f"direct, on FATROP's C interface (compiled with {cxx})"))
     from ..solvers.compiled import which_compiler
+    from ..solvers.riccati_lq_c import blasfeo_routines
 
     cc = which_compiler("CC", "cc", "gcc")
     rows.append(("riccati", "our interior-point method; its recursion and stage evaluation "
                  + (f"compiled with {cc} (once for every shape and CPU)" if cc else
                     "in numpy (no C compiler)")
                  + ("; the recursion's larger products through the BLASFEO above"
-                    if cc and state.tuned else
+                    if cc and blasfeo_routines() is not None else
                     "; the recursion on its own kernels (no tuned BLASFEO)" if cc else "")))
     from ..machine import cores
 

@@ -4,7 +4,9 @@ The recursion is ``riccati_lq_c.c`` beside this module: sizes are arguments, so 
 (compiled once into the compile cache, :mod:`fieldplan.solvers.compiled`) serves every
 problem shape. It uses what the numpy reference does not need to know: the step's Jacobian
 is block diagonal (one block per object), the command-state curvature is nonzero only in
-the position columns, and ``Gam`` has two nonzeros a column.
+the position columns, and ``Gam`` has two nonzeros a column. Its larger products go through
+the BLASFEO built for this CPU at install time where that is the one in use
+(:func:`blasfeo_routines`), else through its own kernels.
 """
 
 from __future__ import annotations
