@@ -364,24 +364,36 @@ def test_held_final_state_is_taken_up_by_the_last_two_stages(tmp_path, monkeypat
 
     monkeypatch.setenv("FIELDPLAN_CACHE", str(tmp_path.parent / "riccati-lq-cache"))  # one compile
     lq = CompiledLq(riccati_library().path, 4, np.arange(0, 8, 2))
-    outcomes = set()
-    for seed in range(24):
-        rng = np.random.default_rng(300 + seed)
-        pb = _block_problem(rng, n_fixed=8)
-        shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
-        pb = replace(pb, Q=pb.Q - shift)
-        if not _kkt_inertia_is_right(pb):
-            with pytest.raises(InertiaError, match="final state held"):
-                lq(pb)
-            outcomes.add("refused")
-            continue
-        got = lq(pb)
-        dx, dv, lam, nu = _dense(pb)
-        for name, want in (("dx", dx), ("dv", dv), ("lam", lam), ("nu", nu)):
-            assert np.abs(getattr(got, name) - want).max() < 1e-8 * (1 + np.abs(want).max()), name
-        assert np.abs(got.dx[-1] - pb.e).max() < 1e-12  # held exactly, not through Psi
-        outcomes.add("solved")
-    assert outcomes == {"refused", "solved"}
+
+    def against_dense(weak_last_force: bool, refusal: str, tol: float) -> set[str]:
+        """24 systems with indefinite stages, each refused with ``refusal`` exactly where
+        its KKT matrix has the wrong inertia, else solved as the dense KKT solve, within
+        ``tol``; weak_last_force: the last stage reaches one force only weakly."""
+        outcomes = set()
+        for seed in range(24):
+            rng = np.random.default_rng(300 + seed)
+            pb = _block_problem(rng, n_fixed=8)
+            shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
+            G = pb.G.copy()
+            if weak_last_force:
+                G[-1, 0] *= 1e-3
+            pb = replace(pb, Q=pb.Q - shift, G=G)
+            if not _kkt_inertia_is_right(pb):
+                with pytest.raises(InertiaError, match=refusal):
+                    lq(pb)
+                outcomes.add("refused")
+                continue
+            got = lq(pb)
+            dx, dv, lam, nu = _dense(pb)
+            for name, want in (("dx", dx), ("dv", dv), ("lam", lam), ("nu", nu)):
+                err = np.abs(getattr(got, name) - want).max()
+                assert err < tol * (1 + np.abs(want).max()), name
+            if not weak_last_force:
+                assert np.abs(got.dx[-1] - pb.e).max() < 1e-12  # held exactly, not through Psi
+            outcomes.add("solved")
+        return outcomes
+
+    assert against_dense(False, "final state held", 1e-8) == {"refused", "solved"}
     # the last stage's forces cannot be held (a zero force map): the general recursion
     # solves it, as the dense KKT solve does, through the stages before
     pb = _block_problem(np.random.default_rng(3), n_fixed=8)
@@ -394,25 +406,7 @@ def test_held_final_state_is_taken_up_by_the_last_two_stages(tmp_path, monkeypat
     assert np.abs(got.dx - dx).max() < 1e-6 * (1 + np.abs(dx).max())
     # a force the last stage reaches only weakly (G R^-1 G^T ill-conditioned: objects in
     # a corner): the general recursion, which refuses through Psi, and solves as the dense
-    seen = set()
-    for seed in range(24):
-        rng = np.random.default_rng(300 + seed)
-        pb = _block_problem(rng, n_fixed=8)
-        shift = rng.uniform(0.0, 0.6, (pb.Q.shape[0], 1, 1)) * np.eye(pb.Q.shape[1])
-        G = pb.G.copy()
-        G[-1, 0] *= 1e-3
-        pb = replace(pb, Q=pb.Q - shift, G=G)
-        if not _kkt_inertia_is_right(pb):
-            with pytest.raises(InertiaError, match="in Psi"):
-                lq(pb)
-            seen.add("refused")
-            continue
-        dx, dv, lam, nu = _dense(pb)
-        got = lq(pb)
-        for name, want in (("dx", dx), ("dv", dv), ("lam", lam), ("nu", nu)):
-            assert np.abs(getattr(got, name) - want).max() < 1e-7 * (1 + np.abs(want).max()), name
-        seen.add("solved")
-    assert seen == {"refused", "solved"}
+    assert against_dense(True, "in Psi", 1e-7) == {"refused", "solved"}
 
 
 def test_blasfeo_products_give_our_kernels_answers_and_refusals(tmp_path, monkeypatch) -> None:
